@@ -1,0 +1,81 @@
+"""The ``p3dx`` command: one argparse program with a subcommand per tool.
+
+Each tool lives in its own module of ``p3dx.tools`` with two functions,
+``add_arguments(parser)`` and ``run(args) -> int``. Modules import their optional
+extras (matplotlib, zenoh) inside ``run`` so that ``p3dx --help`` works on a bare
+install and a missing extra is reported by name (see ``p3dx.tools.extras``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+from p3dx import __version__
+
+# name -> (module in p3dx.tools, one-line help)
+SUBCOMMANDS: dict[str, tuple[str, str]] = {
+    "run": ("run", "run a formation mission (emulated robots by default)"),
+    "emulate": ("emulate", "serve emulated Pioneer 3-DX robots on TCP ports and pseudo-terminals"),
+    "info": ("info", "connect to a robot and print its identity, config and battery"),
+    "decode": ("decode", "decode a raw serial capture, hex dump or MCAP log into JSON lines"),
+    "teleop": ("teleop", "drive a robot from the keyboard"),
+    "calibrate": ("calibrate", "identify the dynamic-model parameters theta from a run or a log"),
+    "daemon": ("daemon", "on-robot daemon: driver, formation role, fleet bus and log"),
+    "fleet": ("fleet", "start, stop or e-stop a mission on a fleet of daemons"),
+    "plot": ("plot", "plot trajectories and errors of a logged run as PNG"),
+    "bench": ("bench", "measure codec, emulator, driver, control and fleet performance"),
+}
+
+
+class ToolError(Exception):
+    """An error to show the user as one line, without a traceback."""
+
+
+def _available() -> dict[str, tuple[str, str]]:
+    found = {}
+    for name, (module, text) in SUBCOMMANDS.items():
+        if importlib.util.find_spec(f"p3dx.tools.{module}") is not None:
+            found[name] = (module, text)
+    return found
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="p3dx",
+        description="Pioneer 3-DX bridge: driver, emulator, formation controllers and tools.",
+    )
+    parser.add_argument("--version", action="version", version=f"p3dx-bridge {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name, (module, text) in _available().items():
+        mod = importlib.import_module(f"p3dx.tools.{module}")
+        p = sub.add_parser(name, help=text, description=text)
+        mod.add_arguments(p)
+        p.set_defaults(_run=mod.run)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "_run", None):
+        parser.print_help()
+        return 2
+    try:
+        return int(args._run(args) or 0)
+    except KeyboardInterrupt:
+        return 130
+    except BrokenPipeError:
+        return 0
+    except ToolError as exc:
+        print(f"p3dx {args.command}: {exc}", file=sys.stderr)
+        return 2
+    except (OSError, ValueError) as exc:
+        # Bad files, ports and values are the user's to fix: one line, no traceback.
+        print(f"p3dx {args.command}: {exc}", file=sys.stderr)
+        return 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
