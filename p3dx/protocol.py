@@ -1,0 +1,1346 @@
+"""The ARCOS protocol: frames, checksum, client commands and server packets. Sans-I/O.
+
+Frame layout (PROTOCOL.md 1.1): ``FA FB N ID data… CHK_HI CHK_LO`` with ``N = 1 + len(data) + 2``.
+Payload integers are little-endian; the checksum is big-endian (1.2).
+
+Direction matters: the same ID means different things in each direction (ID 0x20 is VEL2
+from the client and CONFIG from the robot), so a ``Decoder`` is made for one source:
+``"robot"`` (robot → client: SYNC replies, SIPs, CONFIG, …) or ``"client"`` (client → robot:
+commands).
+
+Everything here uses protocol units (mm, mm/s, degrees, 1/4096 turn, 0.1 °/s). Conversion to SI
+happens at the driver boundary with the robot's parameters.
+"""
+
+from __future__ import annotations
+
+import struct
+from collections.abc import Iterator
+from dataclasses import dataclass, field, fields
+from typing import Any, ClassVar, Literal, NamedTuple
+
+HEADER = b"\xfa\xfb"
+MIN_COUNT = 3  # ID + two checksum bytes
+MAX_COUNT = 255
+#: ARIA refuses longer string arguments (PROTOCOL.md 1.1).
+MAX_STRING = 199
+
+ARG_INT = 0x3B
+ARG_NINT = 0x1B
+ARG_STR = 0x2B
+
+
+class ProtocolError(ValueError):
+    """A frame or argument that does not follow the protocol."""
+
+
+# ---------------------------------------------------------------------------------------------
+# Framing
+
+
+def checksum(body: bytes) -> int:
+    """ARCOS checksum of ``body`` (ID + data): big-endian word sum, odd last byte XORed."""
+    n = len(body)
+    even = n & ~1
+    total = sum(struct.unpack_from(f">{even // 2}H", body)) & 0xFFFF if even else 0
+    if n & 1:
+        total ^= body[-1]
+    return total
+
+
+def make_frame(body: bytes) -> bytes:
+    """Wrap ``body`` (ID + data) into a whole frame with header, count and checksum."""
+    count = len(body) + 2
+    if not MIN_COUNT <= count <= MAX_COUNT:
+        raise ValueError(f"frame body: length {len(body)} out of range 1..{MAX_COUNT - 2}")
+    c = checksum(body)
+    return HEADER + bytes((count,)) + body + bytes((c >> 8, c & 0xFF))
+
+
+def split_frame(frame: bytes) -> tuple[int, bytes]:
+    """Check one whole frame and return ``(id, data)``; raises ProtocolError if it is bad."""
+    frame = bytes(frame)
+    if len(frame) < 6:
+        raise ProtocolError(f"frame too short: {len(frame)} bytes, a frame has at least 6")
+    if frame[:2] != HEADER:
+        raise ProtocolError(f"bad header {frame[:2].hex(' ')}, expected fa fb")
+    count = frame[2]
+    if count < MIN_COUNT:
+        raise ProtocolError(f"bad count byte {count}: at least {MIN_COUNT} (ID + checksum)")
+    if len(frame) != count + 3:
+        raise ProtocolError(
+            f"frame length {len(frame)} does not match count byte {count} (expected {count + 3})"
+        )
+    body = frame[3:-2]
+    got = (frame[-2] << 8) | frame[-1]
+    want = checksum(body)
+    if got != want:
+        raise ProtocolError(f"bad checksum {got:04x}, computed {want:04x}")
+    return body[0], body[1:]
+
+
+# ---------------------------------------------------------------------------------------------
+# Argument encodings (PROTOCOL.md 1.4)
+
+
+def _check_range(owner: str, name: str, value: int, lo: int, hi: int) -> None:
+    if not isinstance(value, int) or isinstance(value, bool):
+        raise ValueError(f"{owner} {name}: expected an integer, got {value!r}")
+    if not lo <= value <= hi:
+        raise ValueError(f"{owner} {name}: {value} out of range {lo}..{hi}")
+
+
+def encode_int_arg(value: int) -> bytes:
+    """``3B`` + value for v >= 0, ``1B`` + magnitude for v < 0 (ARIA ``comInt``)."""
+    if value >= 0:
+        return bytes((ARG_INT, value & 0xFF, (value >> 8) & 0xFF))
+    mag = -value
+    return bytes((ARG_NINT, mag & 0xFF, (mag >> 8) & 0xFF))
+
+
+def decode_int_arg(data: bytes) -> int:
+    """Inverse of :func:`encode_int_arg`; raises ProtocolError on a malformed argument."""
+    if len(data) < 3:
+        raise ProtocolError(f"integer argument needs 3 bytes, got {len(data)}")
+    kind = data[0]
+    mag = data[1] | (data[2] << 8)
+    if kind == ARG_INT:
+        return mag
+    if kind == ARG_NINT:
+        return -mag
+    raise ProtocolError(f"bad integer argument type byte {kind:#04x}, expected 0x3b or 0x1b")
+
+
+# ---------------------------------------------------------------------------------------------
+# Client commands
+
+
+@dataclass(frozen=True)
+class Command:
+    """Base of all client commands. ``number`` is the command ID byte."""
+
+    number: ClassVar[int]
+
+    def payload(self) -> bytes:
+        return b""
+
+    def encode(self) -> bytes:
+        return make_frame(bytes((self.number,)) + self.payload())
+
+    @classmethod
+    def from_data(cls, data: bytes) -> Command:
+        return cls()
+
+    @property
+    def name(self) -> str:
+        return _COMMAND_NAMES.get(type(self), type(self).__name__.upper())
+
+
+@dataclass(frozen=True)
+class NoArgCommand(Command):
+    """A command without argument. Any argument received is ignored (PROTOCOL.md 1.4)."""
+
+
+@dataclass(frozen=True)
+class OptionalIntCommand(Command):
+    """A command ARIA sends with ``int 1`` and p2os bare: ``arg`` None means bare."""
+
+    arg: int | None = None
+
+    def __post_init__(self) -> None:
+        if self.arg is not None:
+            _check_range(type(self).__name__, "arg", self.arg, -32768, 32767)
+
+    def payload(self) -> bytes:
+        return b"" if self.arg is None else encode_int_arg(self.arg)
+
+    @classmethod
+    def from_data(cls, data: bytes) -> Command:
+        # The argument is not needed: a missing or malformed one is ignored, not an error.
+        try:
+            return cls(decode_int_arg(data))
+        except ProtocolError:
+            return cls()
+
+
+@dataclass(frozen=True)
+class IntCommand(Command):
+    """A command with one signed 16-bit argument, sent as ``3B`` value / ``1B`` magnitude."""
+
+    value: int = 0
+    value_range: ClassVar[tuple[int, int]] = (-32768, 32767)
+
+    def __post_init__(self) -> None:
+        lo, hi = self.value_range
+        _check_range(type(self).__name__, "value", self.value, lo, hi)
+
+    def payload(self) -> bytes:
+        return encode_int_arg(self.value)
+
+    @classmethod
+    def from_data(cls, data: bytes) -> Command:
+        return cls(decode_int_arg(data))
+
+
+@dataclass(frozen=True)
+class UIntCommand(IntCommand):
+    """A command whose argument is never negative."""
+
+    value_range: ClassVar[tuple[int, int]] = (0, 32767)
+
+
+@dataclass(frozen=True)
+class StrCommand(Command):
+    """A string argument: ``2B``, length, bytes; ``nul`` adds ARIA ``comStr``'s trailing NUL.
+
+    ``nul=False`` is ARIA's ``comStrN`` form. A receiver ignores the NUL (it is not counted).
+    """
+
+    data: bytes = b""
+    nul: bool = True
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.data, bytes | bytearray):
+            raise ValueError(f"{type(self).__name__} data: expected bytes, got {self.data!r}")
+        if len(self.data) > MAX_STRING:
+            raise ValueError(
+                f"{type(self).__name__} data: length {len(self.data)} out of range 0..{MAX_STRING}"
+            )
+
+    def payload(self) -> bytes:
+        return bytes((ARG_STR, len(self.data))) + bytes(self.data) + (b"\x00" if self.nul else b"")
+
+    @classmethod
+    def from_data(cls, data: bytes) -> Command:
+        if len(data) < 2 or data[0] != ARG_STR:
+            raise ProtocolError("string argument must start with 0x2b and a length byte")
+        n = data[1]
+        if len(data) < 2 + n:
+            raise ProtocolError(f"string argument says {n} bytes, only {len(data) - 2} follow")
+        rest = data[2 + n :]
+        return cls(bytes(data[2 : 2 + n]), nul=rest[:1] == b"\x00")
+
+
+def _pack_two_bytes(high: int, low: int) -> bytes:
+    """ARIA ``com2Bytes``: the word ``high<<8 | low`` as a signed short, sent like an int."""
+    word = ((high & 0xFF) << 8) | (low & 0xFF)
+    return encode_int_arg(word - 0x10000 if word & 0x8000 else word)
+
+
+def _unpack_two_bytes(data: bytes) -> tuple[int, int]:
+    """Rebuild the 16-bit pattern from ``3B``/``1B`` + magnitude and split it (unsigned bytes)."""
+    word = decode_int_arg(data) & 0xFFFF
+    return word >> 8, word & 0xFF
+
+
+def _s8(b: int) -> int:
+    return b - 256 if b > 127 else b
+
+
+@dataclass(frozen=True)
+class Vel2(Command):
+    """VEL2: wheel velocities in units of Vel2Divisor (20 mm/s); left is the high byte."""
+
+    number: ClassVar[int] = 32
+    left: int = 0
+    right: int = 0
+
+    def __post_init__(self) -> None:
+        _check_range("Vel2", "left", self.left, -128, 127)
+        _check_range("Vel2", "right", self.right, -128, 127)
+
+    def payload(self) -> bytes:
+        return _pack_two_bytes(self.left, self.right)
+
+    @classmethod
+    def from_data(cls, data: bytes) -> Command:
+        high, low = _unpack_two_bytes(data)
+        return cls(_s8(high), _s8(low))
+
+
+@dataclass(frozen=True)
+class DigOut(Command):
+    """DIGOUT: ``mask`` of outputs to change (high byte), their new ``values`` (low byte)."""
+
+    number: ClassVar[int] = 30
+    mask: int = 0
+    values: int = 0
+
+    def __post_init__(self) -> None:
+        _check_range("DigOut", "mask", self.mask, 0, 255)
+        _check_range("DigOut", "values", self.values, 0, 255)
+
+    def payload(self) -> bytes:
+        return _pack_two_bytes(self.mask, self.values)
+
+    @classmethod
+    def from_data(cls, data: bytes) -> Command:
+        return cls(*_unpack_two_bytes(data))
+
+
+@dataclass(frozen=True)
+class PtuPos(Command):
+    """PTUPOS: servo ``port`` (high byte) and ``pulse`` width (low byte)."""
+
+    number: ClassVar[int] = 41
+    port: int = 0
+    pulse: int = 0
+
+    def __post_init__(self) -> None:
+        _check_range("PtuPos", "port", self.port, 0, 255)
+        _check_range("PtuPos", "pulse", self.pulse, 0, 255)
+
+    def payload(self) -> bytes:
+        return _pack_two_bytes(self.port, self.pulse)
+
+    @classmethod
+    def from_data(cls, data: bytes) -> Command:
+        return cls(*_unpack_two_bytes(data))
+
+
+@dataclass(frozen=True)
+class SimSetPose(Command):
+    """SIM_SET_POSE (224): move the true pose. One placeholder byte, then s32 x, y mm, th deg."""
+
+    number: ClassVar[int] = 224
+    x: int = 0
+    y: int = 0
+    th: int = 0
+
+    def __post_init__(self) -> None:
+        for name in ("x", "y", "th"):
+            _check_range("SimSetPose", name, getattr(self, name), -(2**31), 2**31 - 1)
+
+    def payload(self) -> bytes:
+        return b"\x00" + struct.pack("<iii", self.x, self.y, self.th)
+
+    @classmethod
+    def from_data(cls, data: bytes) -> Command:
+        if len(data) < 13:
+            raise ProtocolError(f"SIM_SET_POSE needs 13 data bytes, got {len(data)}")
+        return cls(*struct.unpack_from("<iii", data, 1))
+
+
+@dataclass(frozen=True)
+class RawCommand(Command):
+    """Any command given by number and raw data bytes (unknown numbers decode to this)."""
+
+    number: int = 0  # type: ignore[misc]
+    data: bytes = b""
+
+    def __post_init__(self) -> None:
+        _check_range("RawCommand", "number", self.number, 0, 255)
+        if len(self.data) > MAX_COUNT - 3:
+            raise ValueError(f"RawCommand data: length {len(self.data)} out of range 0..252")
+
+    def payload(self) -> bytes:
+        return bytes(self.data)
+
+
+@dataclass(frozen=True)
+class Sync(Command):
+    """SYNC0/1/2 of the handshake. Byte-identical to bare PULSE / OPEN / CLOSE (2.3)."""
+
+    step: int = 0
+
+    def __post_init__(self) -> None:
+        _check_range("Sync", "step", self.step, 0, 2)
+
+    def encode(self) -> bytes:
+        return make_frame(bytes((self.step,)))
+
+
+# The command table. Names follow PROTOCOL.md section 3 and 3.1.
+
+
+class Pulse(NoArgCommand):
+    """PULSE (#0): keep-alive; resets the watchdog."""
+
+    number: ClassVar[int] = 0
+
+
+class SetO(NoArgCommand):
+    """SETO (#7): reset odometry to 0, 0, 0."""
+
+    number: ClassVar[int] = 7
+
+
+class Stop(NoArgCommand):
+    """STOP (#29): decelerate to zero."""
+
+    number: ClassVar[int] = 29
+
+
+class SimReset(NoArgCommand):
+    """SIM_RESET (#225): back to the start pose, odometry reset."""
+
+    number: ClassVar[int] = 225
+
+
+class Open(OptionalIntCommand):
+    """OPEN (#1): start the servers and the SIP stream. ARIA sends ``OPEN 1``."""
+
+    number: ClassVar[int] = 1
+
+
+class Close(OptionalIntCommand):
+    """CLOSE (#2): end the session, stop motors and SIPs. ARIA sends ``CLOSE 1``."""
+
+    number: ClassVar[int] = 2
+
+
+class ConfigRequest(OptionalIntCommand):
+    """CONFIG (#18): request the 0x20 config packet. ARIA sends ``CONFIG 1``."""
+
+    number: ClassVar[int] = 18
+
+
+class EStop(OptionalIntCommand):
+    """E_STOP (#55): emergency stop at maximum deceleration."""
+
+    number: ClassVar[int] = 55
+
+
+class Enable(IntCommand):
+    """ENABLE (#4): 1 motors on, 0 off."""
+
+    number: ClassVar[int] = 4
+
+
+class SetA(IntCommand):
+    """SETA (#5): > 0 translational acceleration, < 0 deceleration (magnitude), mm/s²."""
+
+    number: ClassVar[int] = 5
+
+
+class SetV(IntCommand):
+    """SETV (#6): maximum translational velocity, mm/s."""
+
+    number: ClassVar[int] = 6
+
+
+class Move(IntCommand):
+    """MOVE (#8): translate ± mm."""
+
+    number: ClassVar[int] = 8
+
+
+class Rotate(IntCommand):
+    """ROTATE (#9): rotate at ± °/s."""
+
+    number: ClassVar[int] = 9
+
+
+class SetRV(IntCommand):
+    """SETRV (#10): maximum rotational velocity, °/s."""
+
+    number: ClassVar[int] = 10
+
+
+class Vel(IntCommand):
+    """VEL (#11): translational velocity, mm/s (+ forward)."""
+
+    number: ClassVar[int] = 11
+
+
+class Head(IntCommand):
+    """HEAD (#12): absolute heading, degrees (+ CCW)."""
+
+    number: ClassVar[int] = 12
+
+
+class DHead(IntCommand):
+    """DHEAD (#13): relative heading change, degrees."""
+
+    number: ClassVar[int] = 13
+
+
+class JoyInfo(IntCommand):
+    """JOYINFO (#17): joystick packets 0: stop, 1: one, 2: continuous."""
+
+    number: ClassVar[int] = 17
+
+
+class EncoderRequest(IntCommand):
+    """ENCODER (#19): encoder packets 0x90; 0 stop, > 0 continuous."""
+
+    number: ClassVar[int] = 19
+
+
+class SetRVDir(IntCommand):
+    """SETRVDIR (#20): maximum rotational velocity per direction, °/s."""
+
+    number: ClassVar[int] = 20
+
+
+class RVel(IntCommand):
+    """RVEL (#21): rotational velocity, °/s (+ CCW)."""
+
+    number: ClassVar[int] = 21
+
+
+class DCHead(IntCommand):
+    """DCHEAD (#22): heading setpoint relative to the last setpoint, degrees."""
+
+    number: ClassVar[int] = 22
+
+
+class SetRA(IntCommand):
+    """SETRA (#23): > 0 rotational acceleration, < 0 deceleration, °/s²."""
+
+    number: ClassVar[int] = 23
+
+
+class Sonar(IntCommand):
+    """SONAR (#28): 1 enable, 0 disable the sonar."""
+
+    number: ClassVar[int] = 28
+
+
+class Gripper(IntCommand):
+    """GRIPPER (#33): gripper command."""
+
+    number: ClassVar[int] = 33
+
+
+class ADSel(IntCommand):
+    """ADSEL (#35): select the analog port reported in the SIP."""
+
+    number: ClassVar[int] = 35
+
+
+class GripperVal(IntCommand):
+    """GRIPPERVAL (#36): gripper value."""
+
+    number: ClassVar[int] = 36
+
+
+class GripRequest(IntCommand):
+    """GRIPREQUEST (#37): gripper packets 0xE0."""
+
+    number: ClassVar[int] = 37
+
+
+class GyroCalCW(UIntCommand):
+    """GYROCALCW (#38): clockwise gyro calibration."""
+
+    number: ClassVar[int] = 38
+
+
+class GyroCalCCW(UIntCommand):
+    """GYROCALCCW (#39): counter-clockwise gyro calibration."""
+
+    number: ClassVar[int] = 39
+
+
+class IORequest(IntCommand):
+    """IOREQUEST (#40): IO packets 0xF0; 0 stop, 1 one, 2 continuous."""
+
+    number: ClassVar[int] = 40
+
+
+class GetAux(UIntCommand):
+    """GETAUX (#43): request 1..200 bytes from AUX1, 0 flush."""
+
+    number: ClassVar[int] = 43
+
+
+class BumpStall(IntCommand):
+    """BUMPSTALL (#44): 0 off, 1 front, 2 rear, 3 both."""
+
+    number: ClassVar[int] = 44
+
+
+class TCM2(IntCommand):
+    """TCM2 (#45): compass mode 0..7."""
+
+    number: ClassVar[int] = 45
+
+
+class JoyDrive(IntCommand):
+    """JOYDRIVE (#47): 1 allows joystick driving while connected."""
+
+    number: ClassVar[int] = 47
+
+
+class SonarCycle(UIntCommand):
+    """SONARCYCLE (#48): sonar cycle time, ms."""
+
+    number: ClassVar[int] = 48
+
+
+class HostBaud(IntCommand):
+    """HOSTBAUD (#50): HOST port baud code 0..4 = 9600, 19200, 38400, 57600, 115200."""
+
+    number: ClassVar[int] = 50
+    value_range: ClassVar[tuple[int, int]] = (0, 4)
+
+
+class Aux1Baud(IntCommand):
+    """AUX1BAUD (#51): AUX1 baud code 0..4."""
+
+    number: ClassVar[int] = 51
+    value_range: ClassVar[tuple[int, int]] = (0, 4)
+
+
+class Aux2Baud(IntCommand):
+    """AUX2BAUD (#52): AUX2 baud code 0..4."""
+
+    number: ClassVar[int] = 52
+    value_range: ClassVar[tuple[int, int]] = (0, 4)
+
+
+class Aux3Baud(IntCommand):
+    """AUX3BAUD (#53): AUX3 baud code 0..4."""
+
+    number: ClassVar[int] = 53
+    value_range: ClassVar[tuple[int, int]] = (0, 4)
+
+
+class EStall(IntCommand):
+    """E_STALL (#56): 0 disable, 1 enable the STOP-button stall."""
+
+    number: ClassVar[int] = 56
+
+
+class Gyro(IntCommand):
+    """GYRO (#58): gyro packets 0x98."""
+
+    number: ClassVar[int] = 58
+
+
+class GetAux3(UIntCommand):
+    """GETAUX3 (#61): request bytes from AUX3."""
+
+    number: ClassVar[int] = 61
+
+
+class BatteryInfo(IntCommand):
+    """BATTERYINFO (#62): battery packets 0xFA. ARIA sends 1 at connect."""
+
+    number: ClassVar[int] = 62
+
+
+class CalComp(IntCommand):
+    """CALCOMP (#65): compass calibration."""
+
+    number: ClassVar[int] = 65
+
+
+class GetAux2(UIntCommand):
+    """GETAUX2 (#67): request bytes from AUX2."""
+
+    number: ClassVar[int] = 67
+
+
+class Charge(IntCommand):
+    """CHARGE (#68): 1 deploy, 0 release the autocharger."""
+
+    number: ClassVar[int] = 68
+
+
+class RevCount(IntCommand):
+    """REVCOUNT (#88): differential encoder count."""
+
+    number: ClassVar[int] = 88
+
+
+class DriftFactor(IntCommand):
+    """DRIFTFACTOR (#89)."""
+
+    number: ClassVar[int] = 89
+
+
+class TicksMM(IntCommand):
+    """TICKSMM (#93): encoder ticks per mm."""
+
+    number: ClassVar[int] = 93
+
+
+class BatTest(IntCommand):
+    """BATTEST (#250): fake battery decivolts, 0 = real."""
+
+    number: ClassVar[int] = 250
+
+
+class SimLrfEnable(IntCommand):
+    """SIM_LRF_ENABLE (#230): simulated laser 1 normal, 2 extended, 0 off."""
+
+    number: ClassVar[int] = 230
+
+
+class SimLrfSetFovStart(IntCommand):
+    """SIM_LRF_SET_FOV_START (#231): degrees from centre."""
+
+    number: ClassVar[int] = 231
+
+
+class SimLrfSetFovEnd(IntCommand):
+    """SIM_LRF_SET_FOV_END (#232): degrees from centre."""
+
+    number: ClassVar[int] = 232
+
+
+class SimLrfSetRes(IntCommand):
+    """SIM_LRF_SET_RES (#233): resolution ×100 degrees."""
+
+    number: ClassVar[int] = 233
+
+
+class SimStatRequest(IntCommand):
+    """SIM_STAT (#237): SIMSTAT packets 0x62; 0 stop, 1 one, 2 continuous."""
+
+    number: ClassVar[int] = 237
+
+
+class SimExit(IntCommand):
+    """SIM_EXIT (#239): the simulator exits with this code."""
+
+    number: ClassVar[int] = 239
+
+
+class Polling(StrCommand):
+    """POLLING (#3): sonar firing sequence (sonar numbers 1..32)."""
+
+    number: ClassVar[int] = 3
+
+
+class Say(StrCommand):
+    """SAY (#15): up to 20 (duration ×20 ms, tone) byte pairs."""
+
+    number: ClassVar[int] = 15
+
+
+class Tty2(StrCommand):
+    """TTY2 (#42): bytes to the AUX1 serial port."""
+
+    number: ClassVar[int] = 42
+
+
+class Message(StrCommand):
+    """MESSAGE (#59): MobileSim message, 3 code bytes + text."""
+
+    number: ClassVar[int] = 59
+
+
+class Tty4(StrCommand):
+    """TTY4 (#60): bytes to AUX3."""
+
+    number: ClassVar[int] = 60
+
+
+class Tty3(StrCommand):
+    """TTY3 (#66): bytes to AUX2."""
+
+    number: ClassVar[int] = 66
+
+
+class SimMessage(StrCommand):
+    """SIM_MESSAGE (#238): log text in the simulator."""
+
+    number: ClassVar[int] = 238
+
+
+_COMMAND_CLASSES: tuple[type[Command], ...] = (
+    Pulse, Open, Close, Polling, Enable, SetA, SetV, SetO, Move, Rotate, SetRV, Vel, Head, DHead,
+    Say, JoyInfo, ConfigRequest, EncoderRequest, SetRVDir, RVel, DCHead, SetRA, Sonar, Stop,
+    DigOut, Vel2, Gripper, ADSel, GripperVal, GripRequest, GyroCalCW, GyroCalCCW, IORequest,
+    PtuPos, Tty2, GetAux, BumpStall, TCM2, JoyDrive, SonarCycle, HostBaud, Aux1Baud, Aux2Baud,
+    Aux3Baud, EStop, EStall, Gyro, Message, Tty4, GetAux3, BatteryInfo, CalComp, Tty3, GetAux2,
+    Charge, RevCount, DriftFactor, TicksMM, BatTest, SimSetPose, SimReset, SimLrfEnable,
+    SimLrfSetFovStart, SimLrfSetFovEnd, SimLrfSetRes, SimStatRequest, SimMessage, SimExit,
+)
+
+for _cls in _COMMAND_CLASSES:
+    # Subclasses add no fields; re-decorating gives each its own frozen dataclass identity.
+    if "__dataclass_fields__" not in _cls.__dict__:
+        dataclass(frozen=True)(_cls)
+
+#: command number -> class
+COMMANDS: dict[int, type[Command]] = {c.number: c for c in _COMMAND_CLASSES}
+
+_SPECIAL_NAMES = {
+    ConfigRequest: "CONFIG", EncoderRequest: "ENCODER", SimStatRequest: "SIM_STAT",
+    EStop: "E_STOP", EStall: "E_STALL", SetO: "SETO", SimSetPose: "SIM_SET_POSE",
+    SimReset: "SIM_RESET", SimLrfEnable: "SIM_LRF_ENABLE",
+    SimLrfSetFovStart: "SIM_LRF_SET_FOV_START", SimLrfSetFovEnd: "SIM_LRF_SET_FOV_END",
+    SimLrfSetRes: "SIM_LRF_SET_RES",
+    SimMessage: "SIM_MESSAGE", SimExit: "SIM_EXIT", GyroCalCW: "GYROCALCW",
+    GyroCalCCW: "GYROCALCCW",
+}
+_COMMAND_NAMES: dict[type, str] = {
+    c: _SPECIAL_NAMES.get(c, c.__name__.upper()) for c in _COMMAND_CLASSES
+}
+
+
+def decode_command(frame: bytes) -> Command:
+    """Decode one whole client→robot frame into its typed command.
+
+    Tolerant as a firmware must be: an argument a command does not need is ignored, OPEN/CLOSE/
+    CONFIG/E_STOP come with or without ``3B 01 00``; unknown numbers give a ``RawCommand``.
+    Raises ProtocolError for a bad frame or a malformed argument.
+    """
+    number, data = split_frame(frame)
+    return command_from_body(number, data)
+
+
+def command_from_body(number: int, data: bytes) -> Command:
+    cls = COMMANDS.get(number)
+    if cls is None:
+        return RawCommand(number, bytes(data))
+    try:
+        return cls.from_data(bytes(data))
+    except ValueError as exc:
+        raise ProtocolError(f"{_COMMAND_NAMES[cls]} (#{number}): {exc}") from None
+
+
+# ---------------------------------------------------------------------------------------------
+# Server packets (robot → client)
+
+
+@dataclass(frozen=True)
+class SyncReply:
+    """The robot's echo of SYNC0 or SYNC1: packet ID 0 or 1, no data (2 only if malformed)."""
+
+    packet_id: int
+
+    def encode(self) -> bytes:
+        return make_frame(bytes((self.packet_id,)))
+
+
+def _cstrings(data: bytes, count: int) -> tuple[list[str], int]:
+    """Read ``count`` NUL-terminated strings; returns them and the offset after the last NUL."""
+    out = []
+    pos = 0
+    for _ in range(count):
+        end = data.find(b"\x00", pos)
+        if end < 0:
+            raise ProtocolError(f"string {len(out) + 1} of {count} has no NUL terminator")
+        out.append(data[pos:end].decode("latin-1"))
+        pos = end + 1
+    return out, pos
+
+
+def _encode_cstr(owner: str, name: str, text: str) -> bytes:
+    raw = text.encode("latin-1")
+    if b"\x00" in raw:
+        raise ValueError(f"{owner} {name}: must not contain NUL")
+    return raw + b"\x00"
+
+
+@dataclass(frozen=True)
+class Sync2Reply:
+    """The robot's answer to SYNC2: ID 2 + ``name\\0type\\0subtype\\0``."""
+
+    name: str
+    robot_type: str = "Pioneer"
+    subtype: str = "p3dx-sh"
+
+    packet_id: ClassVar[int] = 2
+
+    def encode(self) -> bytes:
+        body = b"\x02" + b"".join(
+            _encode_cstr("Sync2Reply", k, v)
+            for k, v in (("name", self.name), ("robot_type", self.robot_type),
+                         ("subtype", self.subtype))
+        )
+        return make_frame(body)
+
+
+class Sip(NamedTuple):
+    """Standard server information packet 0x32 (stopped) / 0x33 (moving), PROTOCOL.md 4.1.
+
+    Raw protocol fields. Optional tail fields are ``None`` when the packet ends before them;
+    ``extra`` keeps any bytes after the last whole field, so ``encode`` gives back exactly the
+    bytes decoded. (A NamedTuple rather than a dataclass: SIPs are the hot path of decoding.)
+    """
+
+    packet_id: int = 0x32
+    xpos: int = 0
+    ypos: int = 0
+    thpos: int = 0
+    l_vel: int = 0
+    r_vel: int = 0
+    battery: int = 0
+    stall_bumpers: int = 0
+    control: int = 0
+    flags: int = 0
+    compass: int = 0
+    sonar: tuple[tuple[int, int], ...] = ()
+    grip_state: int | None = None
+    anport: int | None = None
+    analog: int | None = None
+    digin: int | None = None
+    digout: int | None = None
+    battery_x10: int | None = None
+    charge_state: int | None = None
+    rotvel: int | None = None
+    fault_flags: int | None = None
+    lat_vel: int | None = None
+    temperature: int | None = None
+    state_of_charge: int | None = None
+    uc_time: int | None = None
+    flags3: int | None = None
+    extra: bytes = b""
+
+    def encode(self) -> bytes:
+        return make_frame(encode_sip_body(self))
+
+    @property
+    def moving(self) -> bool:
+        return self.packet_id == 0x33
+
+
+_SIP_CORE = struct.Struct("<HHhhhBHhHBB")  # 19 bytes up to the sonar count
+_SIP_CORE_FIELDS = ("xpos", "ypos", "thpos", "l_vel", "r_vel", "battery", "stall_bumpers",
+                    "control", "flags", "compass")
+_SIP_CORE_RANGES = ((0, 0xFFFF), (0, 0xFFFF), (-32768, 32767), (-32768, 32767), (-32768, 32767),
+                    (0, 255), (0, 0xFFFF), (-32768, 32767), (0, 0xFFFF), (0, 255))
+#: optional tail fields in order: (name, struct format)
+SIP_TAIL: tuple[tuple[str, str], ...] = (
+    ("grip_state", "B"), ("anport", "B"), ("analog", "B"), ("digin", "B"), ("digout", "B"),
+    ("battery_x10", "H"), ("charge_state", "B"), ("rotvel", "h"), ("fault_flags", "H"),
+    ("lat_vel", "h"), ("temperature", "b"), ("state_of_charge", "b"), ("uc_time", "I"),
+    ("flags3", "I"),
+)
+_TAIL_STRUCTS = [struct.Struct("<" + fmt) for _, fmt in SIP_TAIL]
+_TAIL_RANGES = {
+    "B": (0, 255), "b": (-128, 127), "H": (0, 0xFFFF), "h": (-32768, 32767), "I": (0, 2**32 - 1),
+}
+_SONAR_READING = struct.Struct("<BH")
+# Cumulative tail prefixes: after k fields present, the struct of all of them together.
+_TAIL_PREFIX = [struct.Struct("<" + "".join(fmt for _, fmt in SIP_TAIL[:k]))
+                for k in range(len(SIP_TAIL) + 1)]
+_NONE_TAIL = (None,) * len(SIP_TAIL)
+
+
+def decode_sip(packet_id: int, data: bytes) -> Sip:
+    """Decode the data of a 0x32/0x33 packet. Raises ProtocolError if it is too short."""
+    n_data = len(data)
+    if n_data < 19:
+        raise ProtocolError(f"SIP data is {n_data} bytes, the core needs 19")
+    core = _SIP_CORE.unpack_from(data)
+    count = core[10]
+    pos = 19 + 3 * count
+    if pos > n_data:
+        raise ProtocolError(f"SIP says {count} sonar readings, only {n_data - 19} bytes follow")
+    if count:
+        sonar = tuple(_SONAR_READING.iter_unpack(data[19:pos]))
+    else:
+        sonar = ()
+    rest = n_data - pos
+    # How many whole tail fields fit: walk the cumulative sizes.
+    k = 0
+    while k < len(SIP_TAIL) and _TAIL_PREFIX[k + 1].size <= rest:
+        k += 1
+    tail = _TAIL_PREFIX[k].unpack_from(data, pos) + _NONE_TAIL[k:]
+    used = pos + _TAIL_PREFIX[k].size
+    extra = bytes(data[used:]) if used < n_data else b""
+    return Sip(packet_id, *core[:10], sonar, *tail, extra)
+
+
+def encode_sip_body(sip: Sip) -> bytes:
+    if sip.packet_id not in (0x32, 0x33):
+        raise ValueError(f"Sip packet_id: {sip.packet_id:#x} is not 0x32 or 0x33")
+    for name, (lo, hi) in zip(_SIP_CORE_FIELDS, _SIP_CORE_RANGES, strict=False):
+        _check_range("Sip", name, getattr(sip, name), lo, hi)
+    if len(sip.sonar) > 80:
+        raise ValueError(f"Sip sonar: {len(sip.sonar)} readings out of range 0..80")
+    out = bytearray((sip.packet_id,))
+    out += _SIP_CORE.pack(*(getattr(sip, n) for n in _SIP_CORE_FIELDS), len(sip.sonar))
+    for number, rng in sip.sonar:
+        _check_range("Sip", "sonar number", number, 0, 255)
+        _check_range("Sip", "sonar range", rng, 0, 0xFFFF)
+        out += _SONAR_READING.pack(number, rng)
+    absent = None
+    for (name, fmt), st in zip(SIP_TAIL, _TAIL_STRUCTS, strict=False):
+        value = getattr(sip, name)
+        if value is None:
+            absent = absent or name
+            continue
+        if absent:
+            raise ValueError(f"Sip {name}: given, but the earlier tail field {absent} is absent")
+        lo, hi = _TAIL_RANGES[fmt]
+        _check_range("Sip", name, value, lo, hi)
+        out += st.pack(value)
+    out += sip.extra
+    return bytes(out)
+
+
+# CONFIG packet fields in ARIA's reader order (PROTOCOL.md 4.4). "s" = NUL-terminated string.
+CONFIG_FIELDS: tuple[tuple[str, str], ...] = (
+    ("robot_type", "s"), ("subtype", "s"), ("serial", "s"), ("four_mots", "B"),
+    ("rot_vel_top", "H"), ("trans_vel_top", "H"), ("rot_accel_top", "H"),
+    ("trans_accel_top", "H"), ("pwm_max", "H"), ("name", "s"), ("sip_cycle", "B"),
+    ("host_baud", "B"), ("aux1_baud", "B"), ("has_gripper", "H"), ("front_sonar", "H"),
+    ("rear_sonar", "B"), ("low_battery", "H"), ("rev_count", "H"), ("watchdog", "H"),
+    ("normal_mpacs", "B"), ("stall_val", "H"), ("stall_count", "H"), ("joy_vel", "H"),
+    ("joy_rot_vel", "H"), ("rot_vel_max", "H"), ("trans_vel_max", "H"), ("rot_accel", "H"),
+    ("rot_decel", "H"), ("rot_kp", "H"), ("rot_kv", "H"), ("rot_ki", "H"),
+    ("trans_accel", "H"), ("trans_decel", "H"), ("trans_kp", "H"), ("trans_kv", "H"),
+    ("trans_ki", "H"), ("front_bumps", "B"), ("rear_bumps", "B"), ("has_charger", "B"),
+    ("sonar_cycle", "B"), ("reset_baud", "B"), ("gyro_type", "B"), ("drift_factor", "h"),
+    ("aux2_baud", "B"), ("aux3_baud", "B"), ("ticks_mm", "H"), ("shutdown_voltage", "H"),
+    ("firmware_version", "s"), ("gyro_cw", "H"), ("gyro_ccw", "H"), ("kinematics_delay", "B"),
+    ("lat_vel_top", "H"), ("lat_accel_top", "H"), ("lat_vel_max", "H"), ("lat_accel", "H"),
+    ("lat_decel", "H"), ("powerbot_charge_threshold", "H"), ("pdb_port", "B"),
+    ("gyro_rate_limit", "H"), ("high_temperature_shutdown", "b"), ("power_bits", "H"),
+    ("battery_type", "B"), ("state_of_charge_low", "H"), ("state_of_charge_shutdown", "H"),
+    ("bootloader_version", "s"), ("config_flags", "I"), ("gyro_fw_version", "h"),
+)
+
+
+@dataclass(frozen=True)
+class Config:
+    """CONFIG packet 0x20, the robot's FLASH configuration (PROTOCOL.md 4.4).
+
+    Fields keep protocol units (°/s, mm/s, mm/s², ms, decivolts). A field is ``None`` when the
+    packet ended before it (MobileSim stops after ``powerbot_charge_threshold``); ``extra`` keeps
+    trailing bytes that do not form a whole field, so ``encode`` is exact.
+    """
+
+    robot_type: str | None = None
+    subtype: str | None = None
+    serial: str | None = None
+    four_mots: int | None = None
+    rot_vel_top: int | None = None
+    trans_vel_top: int | None = None
+    rot_accel_top: int | None = None
+    trans_accel_top: int | None = None
+    pwm_max: int | None = None
+    name: str | None = None
+    sip_cycle: int | None = None
+    host_baud: int | None = None
+    aux1_baud: int | None = None
+    has_gripper: int | None = None
+    front_sonar: int | None = None
+    rear_sonar: int | None = None
+    low_battery: int | None = None
+    rev_count: int | None = None
+    watchdog: int | None = None
+    normal_mpacs: int | None = None
+    stall_val: int | None = None
+    stall_count: int | None = None
+    joy_vel: int | None = None
+    joy_rot_vel: int | None = None
+    rot_vel_max: int | None = None
+    trans_vel_max: int | None = None
+    rot_accel: int | None = None
+    rot_decel: int | None = None
+    rot_kp: int | None = None
+    rot_kv: int | None = None
+    rot_ki: int | None = None
+    trans_accel: int | None = None
+    trans_decel: int | None = None
+    trans_kp: int | None = None
+    trans_kv: int | None = None
+    trans_ki: int | None = None
+    front_bumps: int | None = None
+    rear_bumps: int | None = None
+    has_charger: int | None = None
+    sonar_cycle: int | None = None
+    reset_baud: int | None = None
+    gyro_type: int | None = None
+    drift_factor: int | None = None
+    aux2_baud: int | None = None
+    aux3_baud: int | None = None
+    ticks_mm: int | None = None
+    shutdown_voltage: int | None = None
+    firmware_version: str | None = None
+    gyro_cw: int | None = None
+    gyro_ccw: int | None = None
+    kinematics_delay: int | None = None
+    lat_vel_top: int | None = None
+    lat_accel_top: int | None = None
+    lat_vel_max: int | None = None
+    lat_accel: int | None = None
+    lat_decel: int | None = None
+    powerbot_charge_threshold: int | None = None
+    pdb_port: int | None = None
+    gyro_rate_limit: int | None = None
+    high_temperature_shutdown: int | None = None
+    power_bits: int | None = None
+    battery_type: int | None = None
+    state_of_charge_low: int | None = None
+    state_of_charge_shutdown: int | None = None
+    bootloader_version: str | None = None
+    config_flags: int | None = None
+    gyro_fw_version: int | None = None
+    extra: bytes = b""
+
+    packet_id: ClassVar[int] = 0x20
+
+    def encode(self) -> bytes:
+        out = bytearray(b"\x20")
+        absent = None
+        for name, fmt in CONFIG_FIELDS:
+            value = getattr(self, name)
+            if value is None:
+                absent = absent or name
+                continue
+            if absent:
+                raise ValueError(f"Config {name}: given, but the earlier field {absent} is absent")
+            if fmt == "s":
+                out += _encode_cstr("Config", name, value)
+            else:
+                lo, hi = _TAIL_RANGES[fmt]
+                _check_range("Config", name, value, lo, hi)
+                out += struct.pack("<" + fmt, value)
+        out += self.extra
+        return make_frame(bytes(out))
+
+    @classmethod
+    def filled(cls, **values: Any) -> Config:
+        """A config with every field present: the given values, zeros and empty strings else."""
+        full = {n: ("" if f == "s" else 0) for n, f in CONFIG_FIELDS}
+        unknown = set(values) - set(full)
+        if unknown:
+            raise ValueError(f"Config: unknown fields {sorted(unknown)}")
+        full.update(values)
+        return cls(**full)
+
+
+def decode_config(data: bytes) -> Config:
+    values: dict[str, Any] = {}
+    pos = 0
+    n = len(data)
+    for name, fmt in CONFIG_FIELDS:
+        if pos >= n:
+            break
+        if fmt == "s":
+            end = data.find(b"\x00", pos)
+            if end < 0:
+                break
+            values[name] = data[pos:end].decode("latin-1")
+            pos = end + 1
+        else:
+            size = struct.calcsize(fmt)
+            if pos + size > n:
+                break
+            (values[name],) = struct.unpack_from("<" + fmt, data, pos)
+            pos += size
+    return Config(**values, extra=bytes(data[pos:]))
+
+
+@dataclass(frozen=True)
+class EncoderPacket:
+    """ENCODER packet 0x90: raw encoder ticks, s32 left and right."""
+
+    left: int = 0
+    right: int = 0
+
+    packet_id: ClassVar[int] = 0x90
+
+    def encode(self) -> bytes:
+        _check_range("EncoderPacket", "left", self.left, -(2**31), 2**31 - 1)
+        _check_range("EncoderPacket", "right", self.right, -(2**31), 2**31 - 1)
+        return make_frame(b"\x90" + struct.pack("<ii", self.left, self.right))
+
+
+@dataclass(frozen=True)
+class SimStat:
+    """SIMSTAT packet 0x62 (MobileSim): the true pose (mm, mm, mm, degrees) and timing.
+
+    ``extra`` holds the optional s32 groups (georeference, odometry error) as raw values.
+    """
+
+    flags: int = 0
+    sim_interval: int = 100
+    real_interval: int = 100
+    last_interval: int = 100
+    true_x: int = 0
+    true_y: int = 0
+    true_z: int = 0
+    true_th: int = 0
+    extra: tuple[int, ...] = ()
+
+    packet_id: ClassVar[int] = 0x62
+    _layout: ClassVar[struct.Struct] = struct.Struct("<BBIHHHiiii")
+
+    def encode(self) -> bytes:
+        head = self._layout.pack(0, 0, self.flags, self.sim_interval, self.real_interval,
+                                 self.last_interval, self.true_x, self.true_y, self.true_z,
+                                 self.true_th)
+        return make_frame(b"\x62" + head + struct.pack(f"<{len(self.extra)}i", *self.extra))
+
+
+def decode_simstat(data: bytes) -> SimStat:
+    size = SimStat._layout.size
+    if len(data) < size or (len(data) - size) % 4:
+        raise ProtocolError(f"SIMSTAT data is {len(data)} bytes, expected {size} + 4k")
+    v = SimStat._layout.unpack_from(data)
+    extra = struct.unpack_from(f"<{(len(data) - size) // 4}i", data, size)
+    return SimStat(*v[2:], extra=extra)
+
+
+@dataclass(frozen=True)
+class Unknown:
+    """Any other robot packet, kept as raw data."""
+
+    packet_id: int
+    data: bytes = b""
+
+    def encode(self) -> bytes:
+        return make_frame(bytes((self.packet_id,)) + self.data)
+
+
+ServerPacket = SyncReply | Sync2Reply | Sip | Config | EncoderPacket | SimStat | Unknown
+
+
+def packet_from_body(packet_id: int, data: bytes) -> ServerPacket:
+    """Typed server packet for an ID and its data; raises ProtocolError if malformed."""
+    if packet_id == 0x32 or packet_id == 0x33:
+        return decode_sip(packet_id, data)
+    if packet_id in (0, 1, 2) and not data:
+        return SyncReply(packet_id)
+    if packet_id == 2 and data:
+        (name, rtype, sub), _ = _cstrings(data, 3)
+        return Sync2Reply(name, rtype, sub)
+    if packet_id == 0x20:
+        return decode_config(data)
+    if packet_id == 0x90:
+        if len(data) != 8:
+            raise ProtocolError(f"ENCODER packet data is {len(data)} bytes, expected 8")
+        return EncoderPacket(*struct.unpack("<ii", data))
+    if packet_id == 0x62:
+        return decode_simstat(data)
+    return Unknown(packet_id, bytes(data))
+
+
+def decode_packet(frame: bytes) -> ServerPacket:
+    """Decode one whole robot→client frame; raises ProtocolError if it is bad."""
+    packet_id, data = split_frame(frame)
+    return packet_from_body(packet_id, data)
+
+
+Source = Literal["robot", "client"]
+
+
+def decode_frame(frame: bytes, source: Source = "robot") -> ServerPacket | Command:
+    """Decode one whole frame sent by ``source``; raises ProtocolError with the reason."""
+    return decode_packet(frame) if source == "robot" else decode_command(frame)
+
+
+# ---------------------------------------------------------------------------------------------
+# Stream decoder
+
+
+@dataclass
+class DecoderStats:
+    frames: int = 0
+    skipped_bytes: int = 0
+    bad_checksums: int = 0
+    bad_lengths: int = 0
+    malformed: int = 0
+
+
+@dataclass
+class Decoder:
+    """Incremental frame decoder for one direction. ``feed`` never raises.
+
+    It hunts ``FA FB``; a frame with a bad checksum or count costs only its first byte, so a
+    false header never hides the real frame behind it (unlike ARIA's receiver). The result
+    depends only on the bytes, not on how they were chunked. A checksum-valid frame whose data
+    does not parse (a SIP too short for its sonar count, say) is counted as ``malformed`` and
+    given as an ``Unknown`` (or ``RawCommand``) so that nothing is lost.
+    """
+
+    source: Source = "robot"
+    stats: DecoderStats = field(default_factory=DecoderStats)
+    _buf: bytearray = field(default_factory=bytearray, repr=False)
+
+    @property
+    def skipped_bytes(self) -> int:
+        return self.stats.skipped_bytes
+
+    @property
+    def bad_checksums(self) -> int:
+        return self.stats.bad_checksums
+
+    @property
+    def bad_lengths(self) -> int:
+        return self.stats.bad_lengths
+
+    @property
+    def pending(self) -> int:
+        """Bytes held back, waiting for the rest of a frame."""
+        return len(self._buf)
+
+    def feed(self, data: bytes) -> list[Any]:
+        return [self._parse(pid, body) for pid, body in self.frames(data)]
+
+    def frames(self, data: bytes) -> Iterator[tuple[int, bytes]]:
+        """Like ``feed`` but yields ``(id, data)`` of each checksum-valid frame, unparsed."""
+        buf = self._buf
+        buf += data
+        stats = self.stats
+        pos = 0
+        n = len(buf)
+        try:
+            while True:
+                start = buf.find(HEADER, pos)
+                if start < 0:
+                    # Keep a trailing FA: it may be the start of a header.
+                    keep = n - 1 if n > pos and buf[n - 1] == 0xFA else n
+                    stats.skipped_bytes += keep - pos
+                    pos = keep
+                    return
+                stats.skipped_bytes += start - pos
+                pos = start
+                if n - pos < 3:
+                    return
+                count = buf[pos + 2]
+                if count < MIN_COUNT:
+                    stats.bad_lengths += 1
+                    stats.skipped_bytes += 1
+                    pos += 1
+                    continue
+                end = pos + 3 + count
+                if end > n:
+                    return
+                body = bytes(buf[pos + 3 : end - 2])
+                if checksum(body) != (buf[end - 2] << 8) | buf[end - 1]:
+                    stats.bad_checksums += 1
+                    stats.skipped_bytes += 1
+                    pos += 1
+                    continue
+                stats.frames += 1
+                pos = end
+                yield body[0], body[1:]
+        finally:
+            del buf[:pos]
+
+    def _parse(self, pid: int, body: bytes) -> Any:
+        try:
+            if self.source == "robot":
+                return packet_from_body(pid, body)
+            return command_from_body(pid, body)
+        except ProtocolError:
+            self.stats.malformed += 1
+            return Unknown(pid, body) if self.source == "robot" else RawCommand(pid, body)
+
+
+def packet_fields(packet: Any) -> dict[str, Any]:
+    """The fields of a packet or command as a plain dict (for JSON output and logs)."""
+    if isinstance(packet, Sip):
+        d = packet._asdict()
+        d["sonar"] = [list(r) for r in packet.sonar]
+    else:
+        d = {f.name: getattr(packet, f.name) for f in fields(packet)}
+    return {k: (v.hex() if isinstance(v, bytes | bytearray) else v) for k, v in d.items()}
+
+
+def packet_name(packet: Any) -> str:
+    """A short direction-free name: ``SIP``, ``CONFIG``, ``VEL``, ``SYNC2_REPLY``…"""
+    if isinstance(packet, Command):
+        return packet.name
+    return {
+        Sip: "SIP", Config: "CONFIG", EncoderPacket: "ENCODER_PACKET", SimStat: "SIMSTAT",
+        Sync2Reply: "SYNC2_REPLY", SyncReply: "SYNC_REPLY", Unknown: "UNKNOWN",
+    }[type(packet)]
+
+
+def packet_id_of(packet: Any) -> int:
+    if isinstance(packet, Command):
+        return packet.number
+    return packet.packet_id
