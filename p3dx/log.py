@@ -464,7 +464,8 @@ def read(path: str | os.PathLike[str]) -> Iterator[LogRecord]:
         if len(head) < len(_MCAP_MAGIC):
             return  # killed before the header reached the disk: an empty log
         raw.seek(0)
-        reader = NonSeekingReader(_ExactReader(raw))  # type: ignore[arg-type]
+        # validate_crcs: a chunk whose bytes changed must fail, not decode into other records.
+        reader = NonSeekingReader(_ExactReader(raw), validate_crcs=True)  # type: ignore[arg-type]
         messages = reader.iter_messages(log_time_order=False)
         while True:
             try:
