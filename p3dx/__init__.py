@@ -11,7 +11,9 @@ from typing import TYPE_CHECKING, Any
 __version__ = "0.1.0"
 
 if TYPE_CHECKING:
-    from p3dx.driver import ConnectError, Robot, RobotState
+    from p3dx.driver import ConnectError as ConnectError
+    from p3dx.driver import Robot as Robot
+    from p3dx.driver import RobotState as RobotState
 
 
 def __getattr__(name: str) -> Any:

@@ -15,7 +15,7 @@ happens at the driver boundary with the robot's parameters.
 from __future__ import annotations
 
 import struct
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field, fields
 from typing import Any, ClassVar, Literal, NamedTuple
 
@@ -1232,6 +1232,7 @@ class DecoderStats:
     bad_checksums: int = 0
     bad_lengths: int = 0
     malformed: int = 0
+    truncated: int = 0
 
 
 @dataclass
@@ -1247,6 +1248,8 @@ class Decoder:
 
     source: Source = "robot"
     stats: DecoderStats = field(default_factory=DecoderStats)
+    #: called with ``(reason, frame bytes)`` for each frame thrown away for a bad checksum
+    on_reject: Callable[[str, bytes], None] | None = None
     _buf: bytearray = field(default_factory=bytearray, repr=False)
 
     @property
@@ -1267,9 +1270,19 @@ class Decoder:
         return len(self._buf)
 
     def feed(self, data: bytes) -> list[Any]:
+        """Packets completed by ``data``; an unfinished frame waits for its remaining bytes."""
         return [self._parse(pid, body) for pid, body in self.frames(data)]
 
-    def frames(self, data: bytes) -> Iterator[tuple[int, bytes]]:
+    def flush(self) -> list[Any]:
+        """End of stream, or a silence longer than a frame takes (ARIA aborts after 100 ms).
+
+        A frame still waiting for bytes is given up (``truncated``); any whole frame found
+        inside its bytes is still decoded. This is how a false header with a large count at
+        the end of a capture releases the real frames behind it.
+        """
+        return [self._parse(pid, body) for pid, body in self.frames(b"", final=True)]
+
+    def frames(self, data: bytes, final: bool = False) -> Iterator[tuple[int, bytes]]:
         """Like ``feed`` but yields ``(id, data)`` of each checksum-valid frame, unparsed."""
         buf = self._buf
         buf += data
@@ -1281,13 +1294,17 @@ class Decoder:
                 start = buf.find(HEADER, pos)
                 if start < 0:
                     # Keep a trailing FA: it may be the start of a header.
-                    keep = n - 1 if n > pos and buf[n - 1] == 0xFA else n
+                    keep = n - 1 if n > pos and buf[n - 1] == 0xFA and not final else n
                     stats.skipped_bytes += keep - pos
                     pos = keep
                     return
                 stats.skipped_bytes += start - pos
                 pos = start
                 if n - pos < 3:
+                    if final:
+                        stats.truncated += 1
+                        stats.skipped_bytes += n - pos
+                        pos = n
                     return
                 count = buf[pos + 2]
                 if count < MIN_COUNT:
@@ -1297,10 +1314,17 @@ class Decoder:
                     continue
                 end = pos + 3 + count
                 if end > n:
-                    return
+                    if not final:
+                        return
+                    stats.truncated += 1
+                    stats.skipped_bytes += 1
+                    pos += 1
+                    continue
                 body = bytes(buf[pos + 3 : end - 2])
                 if checksum(body) != (buf[end - 2] << 8) | buf[end - 1]:
                     stats.bad_checksums += 1
+                    if self.on_reject is not None:
+                        self.on_reject("bad checksum", bytes(buf[pos:end]))
                     stats.skipped_bytes += 1
                     pos += 1
                     continue
