@@ -26,7 +26,6 @@ from __future__ import annotations
 import dataclasses
 import difflib
 import functools
-import json
 import math
 import numbers
 import re
@@ -312,7 +311,9 @@ _FIELDS: dict[str, _Field] = {
     "low_battery_v": _Field(
         _up_to(6553.5, "u16 decivolts in CONFIG"), "V", f"LowBattery alarm ({_FLASH} #17)"
     ),
-    "sonar_max_range_m": _Field(_positive, "m", "longest range a sonar reports; P3-DX sonars reach about 5 m"),
+    "sonar_max_range_m": _Field(
+        _positive, "m", "longest range a sonar reports; P3-DX sonars reach about 5 m"
+    ),
     "sonar_poses": _Field(
         _sonar_poses,
         "[x m, y m, heading rad]",
@@ -514,18 +515,26 @@ def load_params(path: str | Path, base: RobotParams | None = None) -> RobotParam
     return _load_yaml(path, text, base)
 
 
-def _resolve_base(path: Path, candidates: Iterable[tuple[str, str, int | None]]) -> RobotParams:
-    """The built-in named by the first usable (key, value, line) candidate."""
+def _resolve_base(
+    path: Path, candidates: Iterable[tuple[str | None, str, int | None]], how_to_fix: str
+) -> RobotParams:
+    """The built-in named by the first usable (key, value, line) candidate.
+
+    A name matches a built-in exactly or by its leading dash-separated parts, so that ARIA's
+    variants with accessories (``p3dx-sh-lms1xx``) start from ``p3dx-sh``.
+    """
     tried = list(candidates)
     for _key, value, _line in tried:
-        if value.lower() in BUILTIN_SUBTYPES:
-            return builtin_params(value)
+        parts = value.lower().split("-")
+        for n in range(len(parts), 0, -1):
+            if "-".join(parts[:n]) in BUILTIN_SUBTYPES:
+                return builtin_params("-".join(parts[:n]))
     known = ", ".join(BUILTIN_SUBTYPES)
     if not tried:
-        raise ParamsError(f"partial file names no subtype; known subtypes: {known}", path=path)
+        raise ParamsError(f"{how_to_fix}; known subtypes: {known}", path=path)
     key, value, line = tried[0]
     raise ParamsError(
-        f"no built-in parameters for {value!r} to complete this partial file; "
+        f"no built-in parameters for {value!r} to start from ({how_to_fix}); "
         f"known subtypes: {known}",
         path=path,
         key=key,
@@ -574,12 +583,15 @@ def _load_yaml(path: Path, text: str, base: RobotParams | None) -> RobotParams:
     nodes: dict[str, tuple[yaml.Node, yaml.Node]] = {}
     for key_node, value_node in root.value:
         line = key_node.start_mark.line + 1
-        key = key_node.value if isinstance(key_node, yaml.ScalarNode) else None
-        if not isinstance(key, str) or key not in _FIELDS:
-            shown = repr(key) if isinstance(key, str) else "a non-text key"
-            close = difflib.get_close_matches(str(key), _ALL_FIELDS, n=1)
+        if not isinstance(key_node, yaml.ScalarNode):
+            raise ParamsError(
+                "expected a parameter name as key, got a list or mapping", path=path, line=line
+            )
+        key = key_node.value
+        if key not in _FIELDS:
+            close = difflib.get_close_matches(key, _ALL_FIELDS, n=1)
             hint = f"; did you mean {close[0]!r}?" if close else "; see fixtures/params/p3dx.yaml"
-            raise ParamsError(f"unknown key {shown}{hint}", path=path, key=str(key), line=line)
+            raise ParamsError(f"unknown key {key!r}{hint}", path=path, key=key, line=line)
         if key in nodes:
             first = nodes[key][0].start_mark.line + 1
             raise ParamsError(f"given twice (first at line {first})", path=path, key=key, line=line)
@@ -614,7 +626,9 @@ def _load_yaml(path: Path, text: str, base: RobotParams | None) -> RobotParams:
                 for key in ("subtype", "model")
                 if isinstance(values.get(key), str)
             ]
-            base = _resolve_base(path, candidates)
+            shown = ", ".join(sorted(missing)[:3]) + (", ..." if len(missing) > 3 else "")
+            how = f"a partial file (no {shown}) needs a subtype key naming a built-in, or a base"
+            base = _resolve_base(path, candidates, how)
         return base.replace(**values)
     except ParamsError as error:
         if error.path is not None:
@@ -797,8 +811,9 @@ def _load_aria(path: Path, text: str, base: RobotParams | None) -> RobotParams:
         candidates = []
         if "subtype" in changes:
             candidates.append(("Subclass", changes["subtype"], where["subtype"][1]))
-        candidates.append(("file name", path.stem, None))
-        base = _resolve_base(path, candidates)
+        candidates.append((None, path.stem, None))
+        how = "a .p file overlays the built-in named by its Subclass line or file name, or a base"
+        base = _resolve_base(path, candidates, how)
 
     if sonar_num is not None:
         listed = len(changes.get("sonar_poses", base.sonar_poses))
@@ -856,12 +871,28 @@ def _yaml_float(value: float) -> str:
 def _yaml_scalar(value: object) -> str:
     if isinstance(value, str):
         plain = re.fullmatch(r"[A-Za-z][A-Za-z0-9_.\-]*", value)
-        if plain and yaml.safe_load(value) == value:
+        if plain and yaml.load(value, Loader=_YamlLoader) == value:
             return value
-        return json.dumps(value, ensure_ascii=False)  # a JSON string is a YAML quoted scalar
+        return _yaml_quoted(value)
     if isinstance(value, bool) or isinstance(value, int):
         return str(value).lower()
     return _yaml_float(float(value))  # type: ignore[arg-type]
+
+
+def _yaml_quoted(text: str) -> str:
+    """A YAML double-quoted scalar in plain ASCII: any text survives the round trip."""
+    out = []
+    for char in text:
+        code = ord(char)
+        if char in '"\\':
+            out.append("\\" + char)
+        elif 0x20 <= code < 0x7F:
+            out.append(char)
+        elif code < 0x10000:
+            out.append(f"\\u{code:04x}")
+        else:
+            out.append(f"\\U{code:08x}")
+    return '"' + "".join(out) + '"'
 
 
 def _comment(name: str, value: object) -> str:
