@@ -15,8 +15,11 @@ Where values come from:
   - A ``.p`` file always overlays: `base` if given, else the built-in named by its ``Subclass``
     key, else by the file's stem (``p3dx-sh.p``), as ARIA does. Known keys are converted to SI;
     ARIA's 0 for MaxVelocity, TransVelMax and the other "use the robot's config" keys keeps the
-    base value; other ARIA keys (laser, IR, GPS, ...) are ignored. The model name becomes the
-    file's stem.
+    base value, and RobotLengthFront/Rear 0 mean half of RobotLength; other ARIA keys (laser,
+    IR, GPS, ...) are ignored. The model name becomes the file's stem. Sections may be written
+    ``Section Name`` (what ARIA writes) or ``[Name]``; both are only read past.
+  - A name that is not a built-in but starts with one (``p3dx-sh-lms1xx``, ARIA's accessory
+    variants) starts from that built-in.
 
 Every problem is a `ParamsError` that names the file, the line, the key and what was expected.
 """
