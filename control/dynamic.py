@@ -1,0 +1,123 @@
+"""The dynamic-model controller of eq. (23) and the saturation of its commands.
+
+Given the desired velocities ``(ud, wd)`` for the next sample (from the formation
+controller), eq. (23) computes the commands ``(uc, wc)`` that drive the model of eq. (1)
+towards them in one sample of length ``t0``, scaled by ``ku, kw`` in (0, 1).
+
+Shapes: ``state`` is ``(5,)`` or ``(N, 5)`` (``x, y, psi, u, w``; only u and w are used),
+``ud_next, wd_next`` scalars or ``(N,)``, ``theta`` ``(6,)`` or ``(N, 6)``, gains scalars or
+``(N,)``. No validation in the loop functions (see :func:`p3dx.control.model.as_theta`).
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+FloatArray = NDArray[np.float64]
+
+DynamicLaw = Literal["paper", "feedforward"]
+
+
+def dynamic_control(
+    state: ArrayLike,
+    ud_next: ArrayLike,
+    wd_next: ArrayLike,
+    theta: ArrayLike,
+    t0: float,
+    ku: ArrayLike,
+    kw: ArrayLike,
+    delta_u: ArrayLike = 0.0,
+    delta_w: ArrayLike = 0.0,
+    *,
+    law: DynamicLaw = "paper",
+) -> tuple[FloatArray, FloatArray]:
+    """Commands ``(uc, wc)`` of eq. (23).
+
+    ``law="paper"`` (default) is eq. (23) as printed: ``ku`` multiplies the whole command,
+    the part that holds the present speed against the damping (theta4*u) included. In steady
+    state it therefore reaches only ``u = rho*ud`` with rho given by :func:`velocity_ratio`
+    (about 0.91 at ku = 0.8 with the paper's theta), the source of part of the formation lag.
+
+    ``law="feedforward"``: ``ku`` (``kw``) multiplies only the change of speed
+    ``theta1*(ud - u)/t0``; the terms that hold the present speed pass in full, so the
+    steady state is ``u = ud`` exactly (rho = 1) while the step response has the same
+    ``ku`` smoothing. It is the minimiser of eq. (20) with the k5 (k6) penalty put on the
+    change of command rather than on the command.
+
+    ``delta_u, delta_w`` are the model-disturbance estimates of eq. (1) (acceleration units).
+    """
+    s = np.asarray(state, dtype=float)
+    th = np.asarray(theta, dtype=float)
+    u, w = s[..., 3], s[..., 4]
+    t1, t2, t3, t4, t5, t6 = (th[..., i] for i in range(6))
+    inv_t0 = 1.0 / t0
+    accel_u = t1 * (np.asarray(ud_next, dtype=float) - u) * inv_t0
+    accel_w = t2 * (np.asarray(wd_next, dtype=float) - w) * inv_t0
+    # Minus the drift of rows 4-5: what holds the present speeds against damping.
+    hold_u = t4 * u - t3 * w * w - t1 * np.asarray(delta_u, dtype=float)
+    hold_w = (t5 * u + t6) * w - t2 * np.asarray(delta_w, dtype=float)
+    if law == "paper":
+        return ku * (accel_u + hold_u), kw * (accel_w + hold_w)
+    if law == "feedforward":
+        return ku * accel_u + hold_u, kw * accel_w + hold_w
+    raise ValueError(f"dynamic_control: law must be 'paper' or 'feedforward', got {law!r}")
+
+
+def gains_from_k(
+    k3: ArrayLike, k4: ArrayLike, k5: ArrayLike, k6: ArrayLike, theta: ArrayLike, t0: float
+) -> tuple[FloatArray, FloatArray]:
+    """``(ku, kw)`` from the weights of the cost (20), as eq. (23) defines them.
+
+    ku = k3^2 / (k3^2 + theta1^2 k5^2 / t0^2),  kw = k4^2 / (k4^2 + theta2^2 k6^2 / t0^2).
+    """
+    th = np.asarray(theta, dtype=float)
+    k3a, k4a = np.square(np.asarray(k3, dtype=float)), np.square(np.asarray(k4, dtype=float))
+    k5a, k6a = np.square(np.asarray(k5, dtype=float)), np.square(np.asarray(k6, dtype=float))
+    ku = k3a / (k3a + (th[..., 0] / t0) ** 2 * k5a)
+    kw = k4a / (k4a + (th[..., 1] / t0) ** 2 * k6a)
+    return ku, kw
+
+
+def velocity_ratio(theta: ArrayLike, t0: float, ku: ArrayLike) -> FloatArray:
+    """Steady ``u/ud`` under eq. (23) as printed, at w = 0 (NOTES.md's rho).
+
+    rho = (ku*theta1/t0) / (ku*theta1/t0 + (1 - ku)*theta4). The formation law "paper" then
+    lags by v*t0*(1/(k*rho) - 1); the law "feedforward" by v*t0*(1 - rho)/(k*rho).
+    """
+    th = np.asarray(theta, dtype=float)
+    ku_a = np.asarray(ku, dtype=float)
+    g = ku_a * th[..., 0] / t0
+    return g / (g + (1.0 - ku_a) * th[..., 3])
+
+
+SaturationMode = Literal["clip", "scale"]
+
+
+def saturate(
+    uc: ArrayLike,
+    wc: ArrayLike,
+    v_max: ArrayLike,
+    w_max: ArrayLike,
+    *,
+    mode: SaturationMode = "clip",
+) -> tuple[FloatArray, FloatArray]:
+    """Limit commands to ``|uc| <= v_max`` and ``|wc| <= w_max``.
+
+    ``mode="clip"`` clips each command on its own, as the robot's firmware does.
+    ``mode="scale"`` divides both by the same factor, so that the ratio wc/uc (the curvature
+    of the commanded path) is kept.
+    """
+    u = np.asarray(uc, dtype=float)
+    w = np.asarray(wc, dtype=float)
+    vm = np.asarray(v_max, dtype=float)
+    wm = np.asarray(w_max, dtype=float)
+    if mode == "clip":
+        return np.clip(u, -vm, vm), np.clip(w, -wm, wm)
+    if mode == "scale":
+        # Largest excess over the limits; 1 where within them.
+        excess = np.maximum(np.maximum(np.abs(u) / vm, np.abs(w) / wm), 1.0)
+        return u / excess, w / excess
+    raise ValueError(f"saturate: mode must be 'clip' or 'scale', got {mode!r}")

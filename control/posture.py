@@ -1,0 +1,149 @@
+"""Bringing a robot to a final pose (x, y, psi): turn, drive, turn on the axle centre.
+
+The controllers of the paper steer the offset point ``a`` ahead of the axle, which cannot
+turn on the spot: turning in place moves it by ``a*sin(dpsi)`` (0.14 m for 45 deg at a =
+0.2 m). A fixed point with a final heading (experiment 1 at 17 s, the corners of the
+right-angle experiment) therefore needs a manoeuvre. :class:`PostureController` works on
+the axle centre, which a pure rotation leaves in place:
+
+1. ``TURN``: turn on the spot towards the axle goal (or away from it, to drive backwards,
+   if that is the shorter turn);
+2. ``DRIVE``: drive to it, steering at the goal's bearing on the way;
+3. ``ALIGN``: turn on the spot to the final heading;
+4. ``DONE``: zero velocities.
+
+The goal is given for the offset point (the leader's reference is the offset point); the
+axle goal is ``goal_xy - a*(cos psi_f, sin psi_f)``, so that once the axle is there with
+heading psi_f the offset point is on the goal.
+
+It outputs desired body velocities ``(ud, wd)`` every sample, to be turned into commands
+by :func:`p3dx.control.dynamic.dynamic_control` like the formation controller's. Pure: no
+clock, no I/O; the only state is the phase of each robot. Vectorised over N robots.
+"""
+
+from __future__ import annotations
+
+import enum
+from typing import NamedTuple
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from .model import wrap_angle
+
+FloatArray = NDArray[np.float64]
+
+
+class Phase(enum.IntEnum):
+    TURN = 0
+    DRIVE = 1
+    ALIGN = 2
+    DONE = 3
+
+
+class PostureCommand(NamedTuple):
+    """Desired velocities and the phase, arrays of shape ``(N,)`` (or scalars for one robot)."""
+
+    ud: FloatArray
+    wd: FloatArray
+    phase: NDArray[np.int_]
+    done: NDArray[np.bool_]
+
+
+class PostureController:
+    """Turn-drive-turn to a final pose of the offset point.
+
+    ``goal``: ``(3,)`` or ``(N, 3)`` offset-point goal ``(x, y, psi_f)``; ``a``: float or
+    ``(N,)``. Limits ``v_max`` (m/s), ``w_max`` (rad/s) apply to the desired velocities;
+    ``k_pos`` (1/s) and ``k_psi`` (1/s) are the proportional gains on the axle distance and
+    the heading error. The manoeuvre ends when the axle is within ``pos_tol`` of its goal
+    along the heading and the heading within ``psi_tol``, with the robot nearly still.
+    If the axle drifts more than ``3*pos_tol`` from its goal while aligning, it starts over.
+    """
+
+    def __init__(
+        self,
+        goal: ArrayLike,
+        a: ArrayLike,
+        *,
+        v_max: float = 0.3,
+        w_max: float = 1.0,
+        k_pos: float = 1.2,
+        k_psi: float = 1.5,
+        pos_tol: float = 0.004,
+        psi_tol: float = np.deg2rad(0.5),
+        allow_reverse: bool = True,
+    ) -> None:
+        g = np.asarray(goal, dtype=float)
+        if g.shape[-1:] != (3,) or g.ndim > 2 or not np.all(np.isfinite(g)):
+            raise ValueError(f"PostureController: goal must be (x, y, psi) or N of them, got {g!r}")
+        for name, value in (("v_max", v_max), ("w_max", w_max), ("k_pos", k_pos),
+                            ("k_psi", k_psi), ("pos_tol", pos_tol), ("psi_tol", psi_tol)):
+            if not value > 0:
+                raise ValueError(f"PostureController: {name} must be > 0, got {value}")
+        self._single = g.ndim == 1
+        self.goal = np.atleast_2d(g)
+        self.a = np.asarray(a, dtype=float)
+        self.v_max, self.w_max = float(v_max), float(w_max)
+        self.k_pos, self.k_psi = float(k_pos), float(k_psi)
+        self.pos_tol, self.psi_tol = float(pos_tol), float(psi_tol)
+        self.allow_reverse = allow_reverse
+        psi_f = self.goal[:, 2]
+        self.axle_goal = np.stack(
+            [self.goal[:, 0] - self.a * np.cos(psi_f), self.goal[:, 1] - self.a * np.sin(psi_f)],
+            axis=-1,
+        )
+        self.phase = np.full(len(self.goal), int(Phase.TURN))
+
+    def step(self, state: ArrayLike) -> PostureCommand:
+        """One sample: ``state`` ``(5,)`` or ``(N, 5)`` offset-point states -> velocities."""
+        s = np.atleast_2d(np.asarray(state, dtype=float))
+        psi, u, w = s[:, 2], s[:, 3], s[:, 4]
+        ax = s[:, 0] - self.a * np.cos(psi)
+        ay = s[:, 1] - self.a * np.sin(psi)
+        dx, dy = self.axle_goal[:, 0] - ax, self.axle_goal[:, 1] - ay
+        dist = np.hypot(dx, dy)
+        along = dx * np.cos(psi) + dy * np.sin(psi)
+        bearing = np.arctan2(dy, dx)
+        to_goal = wrap_angle(bearing - psi)
+        backwards = self.allow_reverse & (np.abs(to_goal) > 0.5 * np.pi)
+        steer = np.where(backwards, wrap_angle(to_goal + np.pi), to_goal)
+        to_final = wrap_angle(self.goal[:, 2] - psi)
+        still_v, still_w = 0.01, np.deg2rad(2.0)
+
+        phase = self.phase.copy()
+        # Transitions; several may happen in one sample (e.g. already at the goal).
+        turning = phase == Phase.TURN
+        phase[turning & (dist <= self.pos_tol)] = Phase.ALIGN
+        phase[turning & (dist > self.pos_tol) & (np.abs(steer) < np.deg2rad(3.0))
+              & (np.abs(w) < 0.1)] = Phase.DRIVE
+        driving = phase == Phase.DRIVE
+        # Lost the line (overshoot or a push): turn again.
+        phase[driving & (dist > 0.1) & (np.abs(steer) > np.deg2rad(30.0))] = Phase.TURN
+        arrived = driving & (np.abs(along) <= self.pos_tol) & (np.abs(u) < still_v)
+        phase[arrived] = Phase.ALIGN
+        aligning = phase == Phase.ALIGN
+        phase[aligning & (dist > 3.0 * self.pos_tol)] = Phase.TURN
+        phase[aligning & (dist <= 3.0 * self.pos_tol) & (np.abs(to_final) <= self.psi_tol)
+              & (np.abs(w) < still_w) & (np.abs(u) < still_v)] = Phase.DONE
+        self.phase = phase
+
+        ud = np.zeros(len(phase))
+        wd = np.zeros(len(phase))
+        turn = phase == Phase.TURN
+        wd[turn] = self.k_psi * steer[turn]
+        drive = phase == Phase.DRIVE
+        ud[drive] = self.k_pos * along[drive]
+        # Steer at the goal only while its bearing is well defined.
+        far = drive & (dist > 0.05)
+        wd[far] = self.k_psi * steer[far]
+        align = phase == Phase.ALIGN
+        wd[align] = self.k_psi * to_final[align]
+        # Hold the axle on the goal along the heading while turning (rotation leaves it).
+        ud[align] = self.k_pos * along[align]
+        ud = np.clip(ud, -self.v_max, self.v_max)
+        wd = np.clip(wd, -self.w_max, self.w_max)
+        done = phase == Phase.DONE
+        if self._single:
+            return PostureCommand(float(ud[0]), float(wd[0]), int(phase[0]), bool(done[0]))  # type: ignore[arg-type]
+        return PostureCommand(ud, wd, phase.copy(), done)
