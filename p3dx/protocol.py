@@ -15,7 +15,6 @@ happens at the driver boundary with the robot's parameters.
 from __future__ import annotations
 
 import struct
-from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field, fields
 from typing import Any, ClassVar, Literal, NamedTuple
 
@@ -38,11 +37,13 @@ class ProtocolError(ValueError):
 # Framing
 
 
+_WORDS = [struct.Struct(f">{i}H") for i in range(MAX_COUNT // 2 + 1)]
+
+
 def checksum(body: bytes) -> int:
     """ARCOS checksum of ``body`` (ID + data): big-endian word sum, odd last byte XORed."""
     n = len(body)
-    even = n & ~1
-    total = sum(struct.unpack_from(f">{even // 2}H", body)) & 0xFFFF if even else 0
+    total = sum(_WORDS[n >> 1].unpack_from(body)) & 0xFFFF
     if n & 1:
         total ^= body[-1]
     return total
@@ -914,29 +915,66 @@ _TAIL_PREFIX = [struct.Struct("<" + "".join(fmt for _, fmt in SIP_TAIL[:k]))
 _NONE_TAIL = (None,) * len(SIP_TAIL)
 
 
+_TAIL_SIZES = [st.size for st in _TAIL_PREFIX]
+#: number of whole tail fields that fit in ``rest`` bytes after the sonar readings
+_TAIL_FIT = [max(k for k, size in enumerate(_TAIL_SIZES) if size <= rest)
+             for rest in range(_TAIL_SIZES[-1] + 1)]
+_SIP_LAYOUTS: dict[tuple[int, int], struct.Struct] = {}
+_tuple_new = tuple.__new__
+
+
+def _sip_layout(count: int, k: int) -> struct.Struct:
+    layout = struct.Struct("<HHhhhBHhHBB" + "BH" * count
+                           + "".join(fmt for _, fmt in SIP_TAIL[:k]))
+    _SIP_LAYOUTS[(count, k)] = layout
+    return layout
+
+
+#: (count, k) -> (layout from the ID byte on, the None-filled tail after k fields)
+_SIP_AT: dict[tuple[int, int], tuple[struct.Struct, tuple[None, ...]]] = {}
+
+
+def _decode_sip_at(buf: bytearray, offset: int, n: int) -> Sip | None:
+    """Fast path of :func:`decode_sip`: ``n`` data bytes read in place; None if malformed."""
+    count = buf[offset + 18]
+    rest = n - 19 - 3 * count
+    if rest < 0:
+        return None
+    k = _TAIL_FIT[rest] if rest < len(_TAIL_FIT) else len(SIP_TAIL)
+    shape = _SIP_AT.get((count, k))
+    if shape is None:
+        shape = _SIP_AT[(count, k)] = (
+            struct.Struct("<B" + _sip_layout(count, k).format[1:]), _NONE_TAIL[k:])
+    layout, nones = shape
+    v = layout.unpack_from(buf, offset - 1)
+    size = layout.size - 1
+    extra = bytes(buf[offset + size : offset + n]) if size < n else b""
+    if count:
+        end = 12 + 2 * count
+        it = iter(v[12:end])
+        sonar = tuple(zip(it, it, strict=False))
+        return _tuple_new(Sip, v[:11] + (sonar,) + v[end:] + nones + (extra,))
+    return _tuple_new(Sip, v[:11] + ((),) + v[12:] + nones + (extra,))
+
+
 def decode_sip(packet_id: int, data: bytes) -> Sip:
     """Decode the data of a 0x32/0x33 packet. Raises ProtocolError if it is too short."""
-    n_data = len(data)
-    if n_data < 19:
-        raise ProtocolError(f"SIP data is {n_data} bytes, the core needs 19")
-    core = _SIP_CORE.unpack_from(data)
-    count = core[10]
+    n = len(data)
+    if n < 19:
+        raise ProtocolError(f"SIP data is {n} bytes, the core needs 19")
+    count = data[18]
     pos = 19 + 3 * count
-    if pos > n_data:
-        raise ProtocolError(f"SIP says {count} sonar readings, only {n_data - 19} bytes follow")
-    if count:
-        sonar = tuple(_SONAR_READING.iter_unpack(data[19:pos]))
-    else:
-        sonar = ()
-    rest = n_data - pos
-    # How many whole tail fields fit: walk the cumulative sizes.
-    k = 0
-    while k < len(SIP_TAIL) and _TAIL_PREFIX[k + 1].size <= rest:
-        k += 1
-    tail = _TAIL_PREFIX[k].unpack_from(data, pos) + _NONE_TAIL[k:]
-    used = pos + _TAIL_PREFIX[k].size
-    extra = bytes(data[used:]) if used < n_data else b""
-    return Sip(packet_id, *core[:10], sonar, *tail, extra)
+    if pos > n:
+        raise ProtocolError(f"SIP says {count} sonar readings, only {n - 19} bytes follow")
+    rest = n - pos
+    k = _TAIL_FIT[rest] if rest < len(_TAIL_FIT) else len(SIP_TAIL)
+    # One struct for the whole packet, cached by shape: SIP decoding is the hot path.
+    layout = _SIP_LAYOUTS.get((count, k)) or _sip_layout(count, k)
+    v = layout.unpack_from(data)
+    end = 11 + 2 * count
+    sonar = tuple(zip(v[11:end:2], v[12:end:2], strict=False)) if count else ()
+    extra = bytes(data[layout.size :]) if layout.size < n else b""
+    return _tuple_new(Sip, (packet_id, *v[:10], sonar, *v[end:], *_NONE_TAIL[k:], extra))
 
 
 def encode_sip_body(sip: Sip) -> bytes:
@@ -1225,6 +1263,14 @@ def decode_frame(frame: bytes, source: Source = "robot") -> ServerPacket | Comma
 # Stream decoder
 
 
+@dataclass(frozen=True)
+class Rejected:
+    """A frame the decoder threw away (only given when ``Decoder.keep_rejects`` is set)."""
+
+    reason: str
+    frame: bytes
+
+
 @dataclass
 class DecoderStats:
     frames: int = 0
@@ -1248,8 +1294,8 @@ class Decoder:
 
     source: Source = "robot"
     stats: DecoderStats = field(default_factory=DecoderStats)
-    #: called with ``(reason, frame bytes)`` for each frame thrown away for a bad checksum
-    on_reject: Callable[[str, bytes], None] | None = None
+    #: give a ``Rejected`` in the output, in stream order, for each bad-checksum frame
+    keep_rejects: bool = False
     _buf: bytearray = field(default_factory=bytearray, repr=False)
 
     @property
@@ -1271,7 +1317,7 @@ class Decoder:
 
     def feed(self, data: bytes) -> list[Any]:
         """Packets completed by ``data``; an unfinished frame waits for its remaining bytes."""
-        return [self._parse(pid, body) for pid, body in self.frames(data)]
+        return self._scan(data, final=False)
 
     def flush(self) -> list[Any]:
         """End of stream, or a silence longer than a frame takes (ARIA aborts after 100 ms).
@@ -1280,59 +1326,76 @@ class Decoder:
         inside its bytes is still decoded. This is how a false header with a large count at
         the end of a capture releases the real frames behind it.
         """
-        return [self._parse(pid, body) for pid, body in self.frames(b"", final=True)]
+        return self._scan(b"", final=True)
 
-    def frames(self, data: bytes, final: bool = False) -> Iterator[tuple[int, bytes]]:
-        """Like ``feed`` but yields ``(id, data)`` of each checksum-valid frame, unparsed."""
+    def frames(self, data: bytes) -> list[tuple[int, bytes]]:
+        """Like ``feed`` but gives ``(id, data)`` of each checksum-valid frame, unparsed."""
+        return self._scan(data, final=False, parse=False)
+
+    def _scan(self, data: bytes, final: bool, parse: bool = True) -> list[Any]:
         buf = self._buf
         buf += data
         stats = self.stats
+        robot = self.source == "robot" and parse
+        out: list[Any] = []
         pos = 0
         n = len(buf)
-        try:
-            while True:
-                start = buf.find(HEADER, pos)
-                if start < 0:
-                    # Keep a trailing FA: it may be the start of a header.
-                    keep = n - 1 if n > pos and buf[n - 1] == 0xFA and not final else n
-                    stats.skipped_bytes += keep - pos
-                    pos = keep
-                    return
-                stats.skipped_bytes += start - pos
-                pos = start
-                if n - pos < 3:
-                    if final:
-                        stats.truncated += 1
-                        stats.skipped_bytes += n - pos
-                        pos = n
-                    return
-                count = buf[pos + 2]
-                if count < MIN_COUNT:
-                    stats.bad_lengths += 1
-                    stats.skipped_bytes += 1
-                    pos += 1
-                    continue
-                end = pos + 3 + count
-                if end > n:
-                    if not final:
-                        return
+        words = _WORDS
+        while True:
+            start = buf.find(HEADER, pos)
+            if start < 0:
+                # Keep a trailing FA: it may be the start of a header.
+                keep = n - 1 if n > pos and buf[n - 1] == 0xFA and not final else n
+                stats.skipped_bytes += keep - pos
+                pos = keep
+                break
+            stats.skipped_bytes += start - pos
+            pos = start
+            if n - pos < 3:
+                if final:
                     stats.truncated += 1
-                    stats.skipped_bytes += 1
-                    pos += 1
+                    stats.skipped_bytes += n - pos
+                    pos = n
+                break
+            count = buf[pos + 2]
+            if count < MIN_COUNT:
+                stats.bad_lengths += 1
+                stats.skipped_bytes += 1
+                pos += 1
+                continue
+            end = pos + 3 + count
+            if end > n:
+                if not final:
+                    break
+                stats.truncated += 1
+                stats.skipped_bytes += 1
+                pos += 1
+                continue
+            # Checksum over ID + data, read in place (no copy): the hot path of every SIP.
+            m = count - 2
+            c = sum(words[m >> 1].unpack_from(buf, pos + 3)) & 0xFFFF
+            if m & 1:
+                c ^= buf[end - 3]
+            if c != (buf[end - 2] << 8) | buf[end - 1]:
+                stats.bad_checksums += 1
+                if self.keep_rejects:
+                    out.append(Rejected("bad checksum", bytes(buf[pos:end])))
+                stats.skipped_bytes += 1
+                pos += 1
+                continue
+            stats.frames += 1
+            pid = buf[pos + 3]
+            if robot and (pid == 0x32 or pid == 0x33) and m > 19:
+                sip = _decode_sip_at(buf, pos + 4, m - 1)
+                if sip is not None:
+                    out.append(sip)
+                    pos = end
                     continue
-                body = bytes(buf[pos + 3 : end - 2])
-                if checksum(body) != (buf[end - 2] << 8) | buf[end - 1]:
-                    stats.bad_checksums += 1
-                    if self.on_reject is not None:
-                        self.on_reject("bad checksum", bytes(buf[pos:end]))
-                    stats.skipped_bytes += 1
-                    pos += 1
-                    continue
-                stats.frames += 1
-                pos = end
-                yield body[0], body[1:]
-        finally:
-            del buf[:pos]
+            body = bytes(buf[pos + 4 : end - 2])
+            out.append(self._parse(pid, body) if parse else (pid, body))
+            pos = end
+        del buf[:pos]
+        return out
 
     def _parse(self, pid: int, body: bytes) -> Any:
         try:

@@ -78,4 +78,7 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    # Run through the package module so that exception classes are the same objects.
+    from p3dx.tools.cli import main as package_main
+
+    sys.exit(package_main())

@@ -1,0 +1,160 @@
+"""``p3dx decode``: one JSON object per frame of a raw capture, a hex dump or an MCAP log."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import re
+import sys
+from collections.abc import Iterable, Iterator
+from pathlib import Path
+from typing import Any, TextIO
+
+from p3dx import protocol as P
+from p3dx.tools.cli import ToolError
+
+_HEX_CLEAN = re.compile(r"(#[^\n]*)|(0x)|[\s:,]")
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("file", nargs="?", default="-",
+                   help="raw bytes, hex text (--hex) or an MCAP log (.mcap); - for stdin")
+    p.add_argument("--hex", action="store_true",
+                   help="input is hex text (whitespace, ':' and '#' comments ignored)")
+    p.add_argument("--from", dest="source", choices=["robot", "client"], default="robot",
+                   help="who sent the bytes of a raw capture (MCAP logs say it themselves)")
+    p.add_argument("--subtype", default="p3dx-sh",
+                   help="robot parameters for the SI values (p3dx-sh: 1 mm units; p3dx: 0.485)")
+
+
+def parse_hex(text: str, name: str) -> bytes:
+    cleaned = _HEX_CLEAN.sub("", text)
+    try:
+        return bytes.fromhex(cleaned)
+    except ValueError as exc:
+        raise ToolError(f"{name}: not hex text ({exc}); drop --hex for a binary capture") from None
+
+
+class SiConverter:
+    """Adds SI values to decoded fields, using the robot's conversion factors."""
+
+    def __init__(self, dist_mm_per_unit: float, angle_rad_per_unit: float, diff_per_mm: float):
+        self.dist = dist_mm_per_unit
+        self.angle = angle_rad_per_unit
+        self.diff = diff_per_mm
+
+    @classmethod
+    def for_subtype(cls, subtype: str) -> SiConverter:
+        from p3dx.params import builtin_params
+
+        params = builtin_params(subtype)
+        return cls(params.dist_conv_factor, params.angle_conv_factor, params.diff_conv_factor)
+
+    def si(self, packet: Any) -> dict[str, float]:
+        if isinstance(packet, P.Sip):
+            left, right = packet.l_vel / 1000, packet.r_vel / 1000
+            if packet.rotvel is not None:
+                w = math.radians(packet.rotvel / 10)
+            else:
+                w = (packet.r_vel - packet.l_vel) / 2 * self.diff
+            out = {
+                "x_m": (packet.xpos & 0x7FFF) * self.dist / 1000,
+                "y_m": (packet.ypos & 0x7FFF) * self.dist / 1000,
+                "yaw_rad": packet.thpos * self.angle,
+                "v_mps": (left + right) / 2, "w_radps": w, "left_mps": left, "right_mps": right,
+                "battery_v": packet.battery / 10,
+            }
+            if packet.battery_x10 is not None:
+                out["battery_v"] = packet.battery_x10 / 10
+            return out
+        if isinstance(packet, P.Vel | P.SetV):
+            return {"v_mps": packet.value / 1000}
+        if isinstance(packet, P.RVel | P.Rotate | P.SetRV):
+            return {"w_radps": math.radians(packet.value)}
+        if isinstance(packet, P.Head | P.DHead):
+            return {"yaw_rad": math.radians(packet.value)}
+        if isinstance(packet, P.Move):
+            return {"d_m": packet.value / 1000}
+        if isinstance(packet, P.SetA):
+            return {"a_mps2": packet.value / 1000}
+        if isinstance(packet, P.SetRA):
+            return {"a_radps2": math.radians(packet.value)}
+        if isinstance(packet, P.Config) and packet.trans_vel_max is not None:
+            return {
+                "trans_vel_max_mps": packet.trans_vel_max / 1000,
+                "rot_vel_max_radps": math.radians(packet.rot_vel_max or 0),
+                "trans_vel_top_mps": (packet.trans_vel_top or 0) / 1000,
+                "rot_vel_top_radps": math.radians(packet.rot_vel_top or 0),
+            }
+        return {}
+
+
+def frame_records(chunks: Iterable[tuple[str, float | None, bytes]],
+                  conv: SiConverter) -> Iterator[dict[str, Any]]:
+    """JSON-ready records for every frame in byte chunks of ``(source, t, data)``."""
+    decoders: dict[str, P.Decoder] = {}
+
+    def records(source: str, t: float | None, packets: list[Any]) -> Iterator[dict[str, Any]]:
+        for packet in packets:
+            if isinstance(packet, P.Rejected):
+                yield {"name": "REJECTED", "source": source, "checksum": "bad",
+                       "reason": packet.reason, "hex": packet.frame.hex()}
+                continue
+            rec: dict[str, Any] = {"name": P.packet_name(packet), "id": P.packet_id_of(packet),
+                                   "source": source}
+            if t is not None:
+                rec["t"] = t
+            rec["checksum"] = "ok"
+            rec["fields"] = P.packet_fields(packet)
+            si = conv.si(packet)
+            if si:
+                rec["si"] = si
+            yield rec
+
+    for source, t, data in chunks:
+        if source not in decoders:
+            decoders[source] = P.Decoder(source, keep_rejects=True)  # type: ignore[arg-type]
+        yield from records(source, t, decoders[source].feed(data))
+    for source, decoder in decoders.items():
+        yield from records(source, None, decoder.flush())
+    yield {"summary": {s: vars(d.stats) for s, d in decoders.items()}}
+
+
+def _input_chunks(args: argparse.Namespace) -> Iterator[tuple[str, float | None, bytes]]:
+    name = args.file
+    if name != "-" and name.endswith(".mcap"):
+        from p3dx.log import read_raw
+
+        for rec in read_raw(name):
+            yield ("robot" if rec.direction == "rx" else "client", rec.t, rec.data)
+        return
+    if name == "-":
+        data = sys.stdin.buffer.read()
+    else:
+        path = Path(name)
+        if not path.is_file():
+            raise ToolError(f"{name}: no such file")
+        data = path.read_bytes()
+    if args.hex:
+        data = parse_hex(data.decode("ascii", errors="replace"), name)
+    yield (args.source, None, data)
+
+
+def run(args: argparse.Namespace, out: TextIO | None = None) -> int:
+    out = out or sys.stdout
+    try:
+        conv = SiConverter.for_subtype(args.subtype)
+    except LookupError as exc:
+        raise ToolError(str(exc)) from None
+    summary: dict[str, Any] = {}
+    for rec in frame_records(_input_chunks(args), conv):
+        if "summary" in rec:
+            summary = rec["summary"]
+            continue
+        out.write(json.dumps(rec) + "\n")
+    for source, stats in summary.items():
+        print(f"{source}: {stats['frames']} frames, {stats['bad_checksums']} bad checksums, "
+              f"{stats['skipped_bytes']} skipped bytes, {stats['bad_lengths']} bad lengths, "
+              f"{stats['malformed']} malformed", file=sys.stderr)
+    return 0
