@@ -96,10 +96,10 @@ def step(
     """Advance eq. (1) by ``dt`` seconds with the command (and delta) held constant (ZOH).
 
     Classical RK4 with ``ceil(dt / max_substep)`` equal substeps (the same count for every
-    robot, so the arithmetic stays vectorised). With the default 10 ms substep and theta near
-    the paper's values the position error is below 1e-9 m per 0.1 s step and about 1e-7 m
-    after 60 s of driving (tests/test_model.py measures both); time constants down to
-    ~0.05 s stay accurate. Returns a new array; ``state`` is not modified.
+    robot, so the arithmetic stays vectorised). With the default 10 ms substep and theta
+    within +-20 % of the paper's, the position error is ~1e-8 m per 0.1 s step and ~2e-7 m
+    after 60 s of 10 ms calls at full speed and turn rate (tests/test_model.py checks both
+    against looser bounds); time constants down to ~0.05 s stay accurate. Returns a new array; ``state`` is not modified.
     """
     s = np.asarray(state, dtype=float)
     c = np.asarray(command, dtype=float)
