@@ -99,7 +99,8 @@ def step(
     robot, so the arithmetic stays vectorised). With the default 10 ms substep and theta
     within +-20 % of the paper's, the position error is ~1e-8 m per 0.1 s step and ~2e-7 m
     after 60 s of 10 ms calls at full speed and turn rate (tests/test_model.py checks both
-    against looser bounds); time constants down to ~0.05 s stay accurate. Returns a new array; ``state`` is not modified.
+    against looser bounds); time constants down to ~0.05 s stay accurate. Returns a new
+    array; ``state`` is not modified.
     """
     s = np.asarray(state, dtype=float)
     c = np.asarray(command, dtype=float)
