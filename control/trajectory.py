@@ -11,7 +11,7 @@ ended, the first one at the reference's start pose, unless the segment is given 
 start (``Line(start=...)``, ``Circle(centre=...)``, ``Eight(start=...)``,
 ``Lemniscate(centre=...)``, ``Hold(position=...)``): then the reference jumps there, which is
 the caller's choice. Headings likewise carry over unless given. Before t = 0 the reference
-holds its start pose; after the last segment it holds the final pose.
+holds the first segment's start pose; after the last segment it holds the final pose.
 
 Headings: for moving segments ``psi`` is the direction of travel and ``w`` its rate; for
 :class:`Hold` the held heading (w = 0); :class:`Turn` turns on the spot with a smoothstep
@@ -492,6 +492,10 @@ class Reference:
             p = place(pos, h)
             placed.append(p)
             pos, h = p.end_xy, float(wrap_angle(p.end_heading))
+        if placed:
+            # Before t = 0, hold where the first segment starts (it may have its own start).
+            first = placed[0].evaluate(np.zeros(1))
+            self.start_pose = (float(first[0][0]), float(first[1][0]), float(first[4][0]))
         self.segments = tuple(segments)
         self._placed = tuple(placed)
         self._starts = np.concatenate(
