@@ -176,7 +176,8 @@ class Limits:
     rot_decel_radps2: float
     trans_accel_top_mps2: float
     rot_accel_top_radps2: float
-    from_config: bool
+    #: "config" (the robot's CONFIG packet) or "params" (no CONFIG reply)
+    source: str
 
     @classmethod
     def from_params(cls, p: RobotParams) -> Limits:
@@ -197,7 +198,7 @@ class Limits:
             rot_decel_radps2=min(p.rot_decel_radps2, racc_top),
             trans_accel_top_mps2=acc_top,
             rot_accel_top_radps2=racc_top,
-            from_config=False,
+            source="params",
         )
 
     @classmethod
@@ -225,7 +226,7 @@ class Limits:
             rot_decel_radps2=min(deg(c.rot_decel, p.rot_decel_radps2), racc_top),
             trans_accel_top_mps2=acc_top,
             rot_accel_top_radps2=racc_top,
-            from_config=True,
+            source="config",
         )
 
 
@@ -809,7 +810,8 @@ class DriverCore:
         self._last_tx = now
         if not isinstance(command, bytes):
             self.stats.commands_sent += 1
-            self._sent_at[command.number] = now
+            if not isinstance(command, P.Sync):
+                self._sent_at[command.number] = now
 
     @staticmethod
     def _clamp(value: float, limit: float) -> float:
