@@ -1,0 +1,634 @@
+"""A formation mission: robots, the leader's reference, a formation schedule and gains.
+
+``load_mission(path)`` reads and validates the YAML (documented in the README); every mistake
+is one :class:`MissionError` naming the file, the field and what was expected.
+:class:`MissionController` is the pure control step of a whole formation at T0: measured
+offset-point states in, velocity commands out (eq. 30 in closed form, the velocity map that
+replaces eq. 31, eq. 23, saturation; a turn-drive-turn manoeuvre for fixed points with a
+heading). :func:`mission_metrics` turns a run's errors into the figures of the paper.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+import yaml
+from numpy.typing import NDArray
+
+from . import formation as F
+from . import trajectory as T
+from .dynamic import dynamic_control, saturate
+from .posture import PostureController
+
+FloatArray = NDArray[np.float64]
+Law = Literal["paper", "feedforward"]
+
+
+class MissionError(ValueError):
+    """A mission file that does not say what it must; the message names file and field."""
+
+
+# ---------------------------------------------------------------------------------------------
+# The mission
+
+
+@dataclass(frozen=True)
+class RobotSpec:
+    name: str
+    start: tuple[float, float, float]  # x_m, y_m, yaw_rad of the offset point, world frame
+    url: str | None = None  # a real robot; None = emulated
+
+
+@dataclass(frozen=True)
+class FormationChange:
+    t_s: float
+    shape: F.Shape
+    blend_s: float
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    law: Law = "feedforward"
+    # 0.25 rather than the paper's 0.35: with one sample of command latency and theta off by
+    # 20 %, 0.35 sits on the edge of a limit cycle of the leader's heading (measured).
+    kx: float = 0.25
+    ky: float = 0.25
+    ku: float = 0.8
+    kw: float = 0.8
+    #: alpha_d follows the reference heading (steadier) or the measured leader heading (paper)
+    heading_source: Literal["reference", "leader"] = "reference"
+
+
+@dataclass(frozen=True)
+class EmulatorConfig:
+    """Disturbances of emulated robots (robustness runs)."""
+
+    theta_scale: tuple[tuple[float, ...], ...] = ()  # per robot, 6 factors (or empty)
+    latency_cycles: int = 0
+    velocity_noise_mps: float = 0.0
+    slip: float = 0.0
+    seed: int = 1
+
+
+@dataclass(frozen=True)
+class Mission:
+    name: str
+    duration_s: float
+    t0_s: float
+    robots: tuple[RobotSpec, ...]
+    reference: T.Reference
+    formation: tuple[FormationChange, ...]
+    controller: ControllerConfig
+    emulator: EmulatorConfig = field(default_factory=EmulatorConfig)
+    paper_error_mm: float | None = None
+    description: str = ""
+    source: str = "<mission>"
+
+    @property
+    def n_robots(self) -> int:
+        return len(self.robots)
+
+    def events(self) -> list[float]:
+        """Times of formation changes and of the reference stopping or starting again."""
+        times = [c.t_s for c in self.formation if c.t_s > 0]
+        ts = np.arange(0.0, self.duration_s + 1e-9, self.t0_s)
+        moving = np.asarray(self.reference.sample(ts).moving)
+        flips = np.nonzero(moving[1:] != moving[:-1])[0]
+        times += [float(ts[i + 1]) for i in flips]
+        return sorted(set(round(t, 6) for t in times))
+
+    def shape_at(self, t: float) -> F.Shape:
+        """The desired shape at ``t``: the schedule, each change blended over its blend_s."""
+        current = self.formation[0].shape
+        for change in self.formation[1:]:
+            if t < change.t_s:
+                break
+            s = 1.0 if change.blend_s <= 0 else (t - change.t_s) / change.blend_s
+            current = F.blend_shape(current, change.shape, min(1.0, s))
+        return current
+
+
+# ---------------------------------------------------------------------------------------------
+# YAML
+
+
+class _Fields:
+    """Reads one mapping of a mission file with the path of each field for messages."""
+
+    def __init__(self, data: Any, path: str, source: str) -> None:
+        self.source = source
+        self.path = path
+        if not isinstance(data, dict):
+            self.fail("", f"expected a mapping, got {_kind(data)}")
+        self.data = data
+        self.used: set[str] = set()
+
+    def where(self, key: str) -> str:
+        return f"{self.path}.{key}" if self.path and key else (self.path or key)
+
+    def fail(self, key: str, what: str) -> None:
+        raise MissionError(f"{self.source}: {self.where(key) or 'top level'}: {what}")
+
+    def has(self, key: str) -> bool:
+        return key in self.data
+
+    def raw(self, key: str, default: Any = ..., ) -> Any:
+        self.used.add(key)
+        if key not in self.data:
+            if default is ...:
+                self.fail(key, "required field is missing")
+            return default
+        return self.data[key]
+
+    def number(self, key: str, default: Any = ..., *, lo: float | None = None,
+               hi: float | None = None, positive: bool = False) -> float:
+        value = self.raw(key, default)
+        if value is None and default is None:
+            return None  # type: ignore[return-value]
+        if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
+            self.fail(key, f"expected a number, got {value!r}")
+        if positive and not value > 0:
+            self.fail(key, f"expected a number > 0, got {value!r}")
+        if lo is not None and value < lo:
+            self.fail(key, f"expected a number >= {lo}, got {value!r}")
+        if hi is not None and value > hi:
+            self.fail(key, f"expected a number <= {hi}, got {value!r}")
+        return float(value)
+
+    def text(self, key: str, default: Any = ..., choices: Sequence[str] | None = None) -> str:
+        value = self.raw(key, default)
+        if value is None and default is None:
+            return None  # type: ignore[return-value]
+        if not isinstance(value, str):
+            self.fail(key, f"expected a string, got {value!r}")
+        if choices is not None and value not in choices:
+            self.fail(key, f"expected one of {', '.join(choices)}, got {value!r}")
+        return value
+
+    def sub(self, key: str, default: Any = ...) -> _Fields:
+        return _Fields(self.raw(key, default), self.where(key), self.source)
+
+    def items(self, key: str) -> list[tuple[str, Any]]:
+        value = self.raw(key)
+        if not isinstance(value, list) or not value:
+            self.fail(key, f"expected a non-empty list, got {_kind(value)}")
+        return [(f"{self.where(key)}[{i}]", v) for i, v in enumerate(value)]
+
+    def done(self) -> None:
+        unknown = sorted(set(self.data) - self.used)
+        if unknown:
+            import difflib
+
+            key = str(unknown[0])
+            close = difflib.get_close_matches(key, [str(k) for k in self.used | _KNOWN], n=1)
+            hint = f" (did you mean {close[0]!r}?)" if close else ""
+            self.fail(key, f"unknown field{hint}")
+
+
+_KNOWN: set[str] = set()
+
+
+def _kind(value: Any) -> str:
+    return {dict: "a mapping", list: "a list", str: "a string", type(None): "nothing"}.get(
+        type(value), repr(value))
+
+
+def _pose(f: _Fields, heading_key: str = "yaw_deg") -> tuple[float, float, float]:
+    pose = (f.number("x_m"), f.number("y_m"), math.radians(f.number(heading_key, 0.0)))
+    f.done()
+    return pose
+
+
+def _xy_list(f: _Fields, key: str) -> list[tuple[float, float]]:
+    out = []
+    for where, item in f.items(key):
+        if (not isinstance(item, list) or len(item) != 2
+                or not all(isinstance(v, int | float) and not isinstance(v, bool) for v in item)):
+            raise MissionError(f"{f.source}: {where}: expected [x_m, y_m], got {item!r}")
+        out.append((float(item[0]), float(item[1])))
+    return out
+
+
+def _direction(f: _Fields) -> int:
+    return {"ccw": 1, "cw": -1}[f.text("direction", "ccw", choices=("ccw", "cw"))]
+
+
+def _maybe_deg(f: _Fields, key: str) -> float | None:
+    value = f.number(key, None)
+    return None if value is None else math.radians(value)
+
+
+def _maybe_xy(f: _Fields, key: str) -> tuple[float, float] | None:
+    if not f.has(key):
+        return None
+    g = f.sub(key)
+    xy = (g.number("x_m"), g.number("y_m"))
+    g.done()
+    return xy
+
+
+def _segment(where: str, item: Any, source: str) -> list[T.Segment]:
+    if not isinstance(item, dict) or len(item) != 1:
+        raise MissionError(
+            f"{source}: {where}: expected one of line, circle, eight, lemniscate, hold, turn, "
+            f"polyline with its fields, got {item!r}")
+    kind, body = next(iter(item.items()))
+    f = _Fields(body, f"{where}.{kind}", source)
+    seg: list[T.Segment]
+    if kind == "line":
+        seg = [T.Line(f.number("speed_mps", lo=0), duration=f.number("duration_s", None, lo=0),
+                      length=f.number("length_m", None, lo=0), heading=_maybe_deg(f, "heading_deg"),
+                      start=_maybe_xy(f, "start"))]
+    elif kind == "circle":
+        seg = [T.Circle(f.number("radius_m", positive=True), f.number("speed_mps", positive=True),
+                        duration=f.number("duration_s", None, lo=0),
+                        turns=f.number("turns", None, lo=0), direction=_direction(f),
+                        start_angle=_maybe_deg(f, "start_angle_deg"),
+                        centre=_maybe_xy(f, "centre"))]
+    elif kind == "eight":
+        seg = [T.Eight(f.number("radius_m", positive=True), f.number("speed_mps", positive=True),
+                       laps=f.number("laps", 1.0, lo=0), heading=_maybe_deg(f, "heading_deg"),
+                       start=_maybe_xy(f, "start"))]
+    elif kind == "lemniscate":
+        seg = [T.Lemniscate(f.number("half_width_m", positive=True),
+                            f.number("speed_mps", positive=True),
+                            laps=f.number("laps", 1.0, lo=0),
+                            kind=f.text("kind", "gerono", choices=("gerono", "bernoulli")),  # type: ignore[arg-type]
+                            heading=_maybe_deg(f, "heading_deg"), centre=_maybe_xy(f, "centre"))]
+    elif kind == "hold":
+        seg = [T.Hold(f.number("duration_s", lo=0), heading=_maybe_deg(f, "heading_deg"),
+                      position=_maybe_xy(f, "position"))]
+    elif kind == "turn":
+        seg = [T.Turn(math.radians(f.number("heading_deg")), f.number("duration_s", positive=True))]
+    elif kind == "polyline":
+        rate = f.number("turn_rate_dps", None, positive=True)
+        seg = T.polyline(_xy_list(f, "points_m"), f.number("speed_mps", positive=True),
+                         pause=f.number("pause_s", 0.0, lo=0),
+                         turn_rate=None if rate is None else math.radians(rate),
+                         final_heading=_maybe_deg(f, "final_heading_deg"))
+    else:
+        raise MissionError(
+            f"{source}: {where}: unknown segment {kind!r}; expected line, circle, eight, "
+            "lemniscate, hold, turn or polyline")
+    f.done()
+    return seg
+
+
+def _shape(f: _Fields, n: int) -> F.Shape:
+    if len(f.data) != 1:
+        f.fail("", "expected one of triangle, column, line_abreast, wedge, custom")
+    kind = next(iter(f.data))
+    g = f.sub(kind)
+    if kind == "triangle":
+        if n != 3:
+            f.fail(kind, f"a triangle needs 3 robots, the mission has {n}")
+        shape = F.triangle(g.number("l2_m", positive=True), g.number("l3_m", positive=True),
+                           math.radians(g.number("theta_f_deg", lo=0, hi=360)))
+    elif kind in ("column", "line_abreast"):
+        maker = F.column if kind == "column" else F.line_abreast
+        shape = maker(n, g.number("spacing_m", positive=True))
+    elif kind == "wedge":
+        shape = F.wedge(n, g.number("spacing_m", positive=True),
+                        math.radians(g.number("opening_deg", 60.0, lo=0, hi=360)))
+    elif kind == "custom":
+        dist, bearing = [], []
+        for where, item in g.items("followers"):
+            h = _Fields(item, where, f.source)
+            dist.append(h.number("l_m", positive=True))
+            bearing.append(math.radians(h.number("bearing_deg")))
+            h.done()
+        if len(dist) != n - 1:
+            g.fail("followers", f"expected {n - 1} followers (one per robot after the leader), "
+                   f"got {len(dist)}")
+        shape = F.Shape(np.array(dist), np.array(bearing))
+    else:
+        f.fail(kind, "unknown shape; expected triangle, column, line_abreast, wedge or custom")
+    g.done()
+    f.used.add(kind)
+    return shape
+
+
+def parse_mission(data: Any, source: str = "<mission>") -> Mission:
+    top = _Fields(data, "", source)
+    name = top.text("name")
+    description = top.text("description", "")
+    duration = top.number("duration_s", positive=True)
+    t0 = top.number("t0_s", 0.1, positive=True, hi=1.0)
+    paper = top.number("paper_error_mm", None, positive=True)
+
+    robots = []
+    for where, item in top.items("robots"):
+        r = _Fields(item, where, source)
+        robots.append(RobotSpec(r.text("name"), _pose(r.sub("start")), r.text("url", None)))
+        r.done()
+    names = [r.name for r in robots]
+    if len(set(names)) != len(names):
+        top.fail("robots", f"robot names must be unique, got {names}")
+    if len(robots) < 2:
+        top.fail("robots", "a formation needs at least 2 robots (leader first)")
+    n = len(robots)
+
+    ref = top.sub("reference")
+    rstart = ref.sub("start")
+    start = (rstart.number("x_m"), rstart.number("y_m"))
+    heading = math.radians(rstart.number("heading_deg", 0.0))
+    rstart.done()
+    segments: list[T.Segment] = []
+    for where, item in ref.items("segments"):
+        segments += _segment(where, item, source)
+    ref.done()
+    try:
+        reference = T.Reference(segments, start=start, heading=heading)
+    except ValueError as exc:
+        raise MissionError(f"{source}: reference: {exc}") from None
+
+    changes = []
+    for where, item in top.items("formation"):
+        c = _Fields(item, where, source)
+        t_s = c.number("t_s", lo=0)
+        try:
+            shape = _shape(c.sub("shape"), n)
+        except ValueError as exc:
+            if isinstance(exc, MissionError):
+                raise
+            raise MissionError(f"{source}: {where}.shape: {exc}") from None
+        changes.append(FormationChange(t_s, shape, c.number("blend_s", 4.0, lo=0)))
+        c.done()
+    if changes[0].t_s != 0:
+        top.fail("formation", "the first entry must be at t_s: 0")
+    if any(b.t_s <= a.t_s for a, b in zip(changes, changes[1:], strict=False)):
+        top.fail("formation", "entries must have increasing t_s")
+
+    ctrl = top.sub("controller", {})
+    gains = ctrl.sub("gains", {})
+    controller = ControllerConfig(
+        law=ctrl.text("law", "feedforward", choices=("feedforward", "paper")),  # type: ignore[arg-type]
+        kx=gains.number("kx", 0.25, positive=True, hi=1.0),
+        ky=gains.number("ky", 0.25, positive=True, hi=1.0),
+        ku=gains.number("ku", 0.8, positive=True, hi=1.0),
+        kw=gains.number("kw", 0.8, positive=True, hi=1.0),
+        heading_source=ctrl.text("heading_source", "reference",  # type: ignore[arg-type]
+                                 choices=("reference", "leader")),
+    )
+    gains.done()
+    ctrl.done()
+
+    emu = top.sub("emulator", {})
+    scale: list[tuple[float, ...]] = []
+    if emu.has("theta_scale"):
+        for where, item in emu.items("theta_scale"):
+            if (not isinstance(item, list) or len(item) != 6
+                    or not all(isinstance(v, int | float) and v > 0 for v in item)):
+                raise MissionError(f"{source}: {where}: expected a list of 6 factors > 0, "
+                                   f"got {item!r}")
+            scale.append(tuple(float(v) for v in item))
+        if len(scale) != n:
+            emu.fail("theta_scale", f"expected one list per robot ({n}), got {len(scale)}")
+    emulator = EmulatorConfig(
+        theta_scale=tuple(scale),
+        latency_cycles=int(emu.number("latency_cycles", 0, lo=0, hi=10)),
+        velocity_noise_mps=emu.number("velocity_noise_mps", 0.0, lo=0, hi=1.0),
+        slip=emu.number("slip", 0.0, lo=0, hi=0.5),
+        seed=int(emu.number("seed", 1)),
+    )
+    emu.done()
+    top.done()
+    return Mission(name, duration, t0, tuple(robots), reference, tuple(changes), controller,
+                   emulator, paper, description, source)
+
+
+def load_mission(path: str | Path) -> Mission:
+    p = Path(path)
+    try:
+        text = p.read_text()
+    except OSError as exc:
+        raise MissionError(f"{p}: cannot read the mission file ({exc.strerror})") from None
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f":{mark.line + 1}" if mark is not None else ""
+        raise MissionError(f"{p}{where}: not valid YAML ({getattr(exc, 'problem', exc)})") from None
+    return parse_mission(data, str(p))
+
+
+# ---------------------------------------------------------------------------------------------
+# The control step
+
+
+@dataclass
+class StepResult:
+    uc: FloatArray  # (N,) commands, m/s
+    wc: FloatArray  # (N,) rad/s
+    xi_d: FloatArray  # (N, 2) desired offset-point positions at k
+    zd: FloatArray  # (N, 2) desired formation state at k
+    z: FloatArray  # (N, 2) measured formation state
+    mode: str  # "track" or "posture"
+
+
+class MissionController:
+    """The whole formation's control step, vectorised over robots (decentralised in form:
+    each follower's row uses only its own state, the leader's and its desired shape).
+
+    ``theta`` ``(N, 6)`` and ``a`` ``(N,)`` are the controller's model of each robot;
+    ``v_max``, ``w_max`` the command limits (from the robot's config).
+    """
+
+    def __init__(self, mission: Mission, theta: FloatArray, a: FloatArray,
+                 v_max: FloatArray, w_max: FloatArray) -> None:
+        self.m = mission
+        self.theta = np.asarray(theta, float)
+        self.a = np.asarray(a, float)
+        self.v_max = np.asarray(v_max, float)
+        self.w_max = np.asarray(w_max, float)
+        c = mission.controller
+        self.kx, self.ky, self.ku, self.kw = c.kx, c.ky, c.ku, c.kw
+        self.law = c.law
+        self._posture: PostureController | None = None
+        self._posture_goal: tuple[float, float, float] | None = None
+        self._goals = self._hold_goals()
+
+    def desired(self, t: float, leader_psi: float | None = None) -> FloatArray:
+        ref = self.m.reference.sample(t)
+        heading = ref.psi
+        if self.m.controller.heading_source == "leader" and leader_psi is not None:
+            heading = leader_psi
+        return F.desired_formation((ref.x, ref.y), heading, self.m.shape_at(t))
+
+    def _hold_goals(self) -> list[tuple[float, float, float] | None]:
+        """Per sample k, the leader's goal pose while the reference is stopped: the pose the
+        stop ends with (its position, with the heading reached by any turn in it)."""
+        t0 = self.m.t0_s
+        ts = np.arange(int(round(self.m.duration_s / t0)) + 2) * t0
+        ref = self.m.reference.sample(ts)
+        goals: list[tuple[float, float, float] | None] = [None] * len(ts)
+        k = len(ts) - 1
+        goal = None
+        while k >= 0:
+            if ref.moving[k]:
+                goal = None
+            else:
+                if goal is None:  # the last sample of a stop, walking backwards
+                    goal = (float(ref.x[k]), float(ref.y[k]), float(ref.psi[k]))
+                goals[k] = goal
+            k -= 1
+        return goals
+
+    def step(self, k: int, states: FloatArray) -> StepResult:
+        """``states`` ``(N, 5)``: measured offset-point (x, y, psi, u, w) at sample k."""
+        s = np.asarray(states, float)
+        t0 = self.m.t0_s
+        t = k * t0
+        zd = self.desired(t, s[0, 2])
+        zd_next = self.desired(t + t0, s[0, 2])
+        eta = F.formation_control(s[:, :2], zd, zd_next, t0, self.kx, self.ky, law=self.law)
+        ud, wd = F.velocity_map(eta, s[:, 2], self.a)
+        mode = "track"
+        goal = self._goals[k + 1] if k + 1 < len(self._goals) else self._goals[-1]
+        if goal is not None:
+            if self._posture is None or self._posture_goal != goal:
+                self._posture = PostureController(goal, self.a[0], v_max=0.3,
+                                                  w_max=float(min(1.0, self.w_max[0])))
+                self._posture_goal = goal
+            cmd = self._posture.step(s[0])
+            ud[0], wd[0] = float(np.ravel(cmd.ud)[0]), float(np.ravel(cmd.wd)[0])
+            mode = "posture"
+        else:
+            self._posture = None
+            self._posture_goal = None
+        uc, wc = dynamic_control(s, ud, wd, self.theta, t0, self.ku, self.kw, law=self.law)
+        # Scale both together: the offset point keeps its direction of motion.
+        uc, wc = saturate(uc, wc, self.v_max, self.w_max, mode="scale")
+        return StepResult(np.asarray(uc), np.asarray(wc), F.phi_inv(zd), zd, F.phi(s[:, :2]),
+                          mode)
+
+
+# ---------------------------------------------------------------------------------------------
+# Metrics
+
+
+@dataclass(frozen=True)
+class RunRecord:
+    """What a run produced, sampled at every control step k."""
+
+    t: FloatArray  # (K,)
+    xy: FloatArray  # (K, N, 2) actual offset-point positions (truth if known)
+    psi: FloatArray  # (K, N) actual headings
+    xi_d: FloatArray  # (K, N, 2) desired positions
+    z: FloatArray  # (K, N, 2) measured formation states
+    zd: FloatArray  # (K, N, 2) desired formation states
+    u: FloatArray  # (K, N) measured linear velocity
+    w: FloatArray  # (K, N)
+    uc: FloatArray  # (K, N) commands
+    wc: FloatArray  # (K, N)
+    moving: NDArray[np.bool_]  # (K,) reference moving at t
+    ref_psi: FloatArray  # (K,)
+
+
+def steady_mask(mission: Mission, t: FloatArray, moving: NDArray[np.bool_]) -> NDArray[np.bool_]:
+    """Steady state: reference moving, from min(15 s, first event - 7 s) on, leaving out the
+    10 s after each formation change or reference stop/start."""
+    events = mission.events()
+    first = min([15.0] + [e - 7.0 for e in events])
+    mask = moving & (t >= first)
+    for e in events:
+        mask &= ~((t >= e) & (t < e + 10.0))
+    return mask
+
+
+def _hold_blocks(moving: NDArray[np.bool_]) -> list[tuple[int, int]]:
+    blocks = []
+    k = 0
+    n = len(moving)
+    while k < n:
+        if not moving[k]:
+            j = k
+            while j < n and not moving[j]:
+                j += 1
+            blocks.append((k, j))
+            k = j
+        else:
+            k += 1
+    return blocks
+
+
+def mission_metrics(mission: Mission, rec: RunRecord, names: Sequence[str]) -> dict[str, Any]:
+    """The figures of a run (mm, degrees, s), overall and per robot."""
+    err = rec.xy - rec.xi_d  # (K, N, 2)
+    norm = np.hypot(err[..., 0], err[..., 1])
+    ss = steady_mask(mission, rec.t, rec.moving)
+    if mission.reference.sample(0.0).moving and not ss.any():
+        ss = rec.moving.copy()
+    ez = F.formation_error(rec.z, rec.zd)  # (K, N, 2), alpha rows wrapped
+
+    events = mission.events()
+    first_event = events[0] if events else float(rec.t[-1]) + 1.0
+
+    def converge(i: int) -> float | None:
+        window = rec.t < first_event
+        bad = np.nonzero(window & (norm[:, i] > 0.05))[0]
+        if not window.any():
+            return None
+        if len(bad) == 0:
+            return 0.0
+        last = bad[-1]
+        if last + 1 >= len(rec.t) or not window[last + 1]:
+            return None
+        return float(rec.t[last + 1])
+
+    holds = [(a, b) for a, b in _hold_blocks(rec.moving) if b - a >= 5 and a > 0]
+    per_robot: dict[str, Any] = {}
+    for i, name in enumerate(names):
+        r: dict[str, Any] = {}
+        if ss.any():
+            r["ss_max_mm"] = float(np.max(np.abs(err[ss, i, :])) * 1000)
+            r["rms_mm"] = float(np.sqrt(np.mean(norm[ss, i] ** 2)) * 1000)
+            if i > 0:
+                r["ss_alpha_max_deg"] = float(np.degrees(np.max(np.abs(ez[ss, i, 0]))))
+                r["ss_l_max_mm"] = float(np.max(np.abs(ez[ss, i, 1])) * 1000)
+        if holds:
+            # Error at the end of each stop, once the robots have settled.
+            r["hold_max_mm"] = float(max(norm[b - 1, i] for _, b in holds) * 1000)
+            if i == 0:
+                r["final_heading_error_deg"] = float(max(
+                    abs(math.degrees(math.remainder(rec.psi[b - 1, 0] - rec.ref_psi[b - 1],
+                                                    2 * math.pi)))
+                    for _, b in holds))
+        r["t_converge_s"] = converge(i)
+        per_robot[name] = r
+
+    def worst(key: str) -> float | None:
+        values = [r[key] for r in per_robot.values() if r.get(key) is not None]
+        return max(values) if values else None
+
+    return {
+        "mission": mission.name,
+        "ss_max_mm": worst("ss_max_mm"),
+        "rms_mm": worst("rms_mm"),
+        "hold_max_mm": worst("hold_max_mm"),
+        "final_heading_error_deg": worst("final_heading_error_deg"),
+        "t_converge_s": worst("t_converge_s"),
+        "paper_error_mm": mission.paper_error_mm,
+        "robots": per_robot,
+    }
+
+
+def offset_states(axle_xy_yaw: FloatArray, u: FloatArray, w: FloatArray,
+                  a: FloatArray) -> FloatArray:
+    """Offset-point states ``(N, 5)`` from axle poses ``(N, 3)`` and body velocities."""
+    p = np.asarray(axle_xy_yaw, float)
+    out = np.empty((len(p), 5))
+    out[:, 0] = p[:, 0] + a * np.cos(p[:, 2])
+    out[:, 1] = p[:, 1] + a * np.sin(p[:, 2])
+    out[:, 2] = p[:, 2]
+    out[:, 3] = u
+    out[:, 4] = w
+    return out
+
+
+StateSource = Callable[[int], FloatArray]
