@@ -150,7 +150,8 @@ class _Fields:
         value = self.raw(key, default)
         if value is None and default is None:
             return None  # type: ignore[return-value]
-        if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
+        numeric = isinstance(value, int | float) and not isinstance(value, bool)
+        if not numeric or not math.isfinite(value):
             self.fail(key, f"expected a number, got {value!r}")
         if positive and not value > 0:
             self.fail(key, f"expected a number > 0, got {value!r}")

@@ -1,0 +1,159 @@
+"""Mission files: loading, validation messages, schedule, events, metrics and the control step."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from p3dx.control import model as M
+from p3dx.control.mission import (
+    MissionController,
+    MissionError,
+    load_mission,
+    parse_mission,
+    steady_mask,
+)
+from p3dx.paths import fixture
+
+MISSIONS = sorted(fixture("missions").glob("*.yaml"))
+
+
+def base() -> dict:
+    return yaml.safe_load(fixture("missions", "sim-line.yaml").read_text())
+
+
+def test_the_seven_paper_cases_load() -> None:
+    names = {load_mission(p).name for p in MISSIONS}
+    assert names == {"sim-circle", "sim-eight", "sim-line", "exp-line", "exp-fixed-point",
+                     "exp-circle", "exp-right-angle"}
+
+
+def test_circle_keeps_geometry_and_speed() -> None:
+    m = load_mission(fixture("missions", "sim-circle.yaml"))
+    ref = m.reference.sample(np.linspace(0, 100, 11))
+    speed = np.hypot(ref.vx, ref.vy)
+    assert np.allclose(speed, 0.2625)
+    # 262.5 mm/s on a 5 m circle turns at 3.0 deg/s (the paper prints 25.1).
+    assert np.allclose(np.degrees(ref.w), 3.0, atol=0.01)
+    assert np.allclose(np.hypot(ref.x, ref.y - 5.0), 5.0)
+    assert m.robots[1].start == (-1.5, 0.0, 0.0)
+
+
+def test_schedule_blends_between_shapes() -> None:
+    m = load_mission(fixture("missions", "sim-line.yaml"))
+    assert np.allclose(m.shape_at(10.0).l, [1.25, 1.25])
+    assert np.allclose(m.shape_at(30.0).l, [0.6, 1.2])
+    mid = m.shape_at(22.0)  # half-way through the 4 s blend
+    assert 0.6 < mid.l[0] < 1.25
+    assert np.allclose(m.shape_at(45.0).bearing, [math.pi - math.pi / 3, -(math.pi - math.pi / 3)])
+
+
+def test_events_and_steady_state_window() -> None:
+    m = load_mission(fixture("missions", "exp-fixed-point.yaml"))
+    events = m.events()
+    assert events[0] == pytest.approx(16.7, abs=0.05)  # the reference stops at (5, 0)
+    t = np.arange(0, 45, 0.1)
+    moving = np.asarray(m.reference.sample(t).moving)
+    mask = steady_mask(m, t, moving)
+    # From min(15 s, first event - 7 s) = 9.7 s until the stop.
+    assert not mask[t < 9.65].any()
+    assert mask[(t > 9.75) & (t < 16.6)].all()
+    assert not mask[t > 16.8].any()
+
+
+@pytest.mark.parametrize(
+    ("edit", "words"),
+    [
+        (lambda d: d.pop("duration_s"), ["duration_s", "required"]),
+        (lambda d: d.__setitem__("duration_s", "long"), ["duration_s", "number"]),
+        (lambda d: d["robots"][1]["start"].__setitem__("x_m", None), ["robots[1].start.x_m"]),
+        (lambda d: d["robots"][0].__setitem__("nmae", "x"), ["robots[0].nmae", "name"]),
+        (lambda d: d.__setitem__("t0", 0.1), ["t0", "unknown", "t0_s"]),
+        (lambda d: d["formation"][0]["shape"].__setitem__("triangle", {"l2_m": 1}),
+         ["formation[0].shape.triangle.l3_m", "missing"]),
+        (lambda d: d["formation"][1].__setitem__("t_s", 0), ["formation", "increasing"]),
+        (lambda d: d["reference"]["segments"].append({"spiral": {}}), ["segments[1]", "spiral"]),
+        (lambda d: d["reference"]["segments"][0]["line"].__setitem__("speed_mps", -1),
+         ["segments[0].line.speed_mps", ">= 0"]),
+        (lambda d: d["controller"].__setitem__("law", "magic"), ["controller.law", "feedforward"]),
+        (lambda d: d["controller"]["gains"].__setitem__("kx", 2), ["gains.kx", "<= 1"]),
+        (lambda d: d.__setitem__("robots", d["robots"][:1]), ["robots", "at least 2"]),
+        (lambda d: d.__setitem__("emulator", {"theta_scale": [[1, 1]]}),
+         ["emulator.theta_scale[0]", "6 factors"]),
+    ],
+)
+def test_each_mistake_gets_one_clear_message(edit, words) -> None:
+    data = base()
+    edit(data)
+    with pytest.raises(MissionError) as info:
+        parse_mission(data, "m.yaml")
+    message = str(info.value)
+    assert message.startswith("m.yaml: ")
+    for word in words:
+        assert word in message
+
+
+def test_bad_files(tmp_path: Path) -> None:
+    with pytest.raises(MissionError, match="cannot read"):
+        load_mission(tmp_path / "none.yaml")
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("name: x\nrobots: [\n")
+    with pytest.raises(MissionError, match=r"bad.yaml:\d+: not valid YAML"):
+        load_mission(bad)
+    bad.write_text("- just\n- a list\n")
+    with pytest.raises(MissionError, match="expected a mapping"):
+        load_mission(bad)
+
+
+def simulate(mission, plant_theta=None, steps=None):
+    """The controller on the plant model alone (no protocol): the control law's own error."""
+    n = mission.n_robots
+    theta = np.tile(M.THETA_PAPER, (n, 1))
+    a = np.full(n, M.A_PAPER)
+    ctl = MissionController(mission, theta, a, np.full(n, 1.2), np.full(n, math.radians(300)))
+    x = np.zeros((n, 5))
+    for i, r in enumerate(mission.robots):
+        x[i, :3] = r.start
+    errs = []
+    for k in range(steps or int(mission.duration_s / mission.t0_s)):
+        res = ctl.step(k, x)
+        errs.append(np.hypot(*(x[:, :2] - res.xi_d).T))
+        x = M.step(x, np.stack([res.uc, res.wc], -1),
+                   theta if plant_theta is None else plant_theta, a, mission.t0_s)
+    return np.array(errs)
+
+
+def test_feedforward_converges_on_the_line_and_paper_law_lags() -> None:
+    m = load_mission(fixture("missions", "exp-line.yaml"))
+    errs = simulate(m)
+    assert errs[0].max() > 0.5  # the followers start far from their places
+    assert errs[200:].max() < 0.002
+    import dataclasses
+
+    paper = dataclasses.replace(m, controller=dataclasses.replace(
+        m.controller, law="paper", kx=0.35, ky=0.35))
+    lag = simulate(paper)[200:].max()
+    # NOTES.md: about 57 mm at 0.26 m/s, so ~65 mm at 0.3 m/s.
+    assert 0.04 < lag < 0.09
+
+
+def test_fixed_point_reaches_position_and_heading() -> None:
+    m = load_mission(fixture("missions", "exp-fixed-point.yaml"))
+    n = m.n_robots
+    theta = np.tile(M.THETA_PAPER, (n, 1))
+    a = np.full(n, M.A_PAPER)
+    ctl = MissionController(m, theta, a, np.full(n, 1.2), np.full(n, math.radians(300)))
+    x = np.zeros((n, 5))
+    for i, r in enumerate(m.robots):
+        x[i, :3] = r.start
+    for k in range(int(m.duration_s / m.t0_s)):
+        res = ctl.step(k, x)
+        x = M.step(x, np.stack([res.uc, res.wc], -1), theta, a, m.t0_s)
+    assert res.mode == "posture"
+    assert np.hypot(x[0, 0] - 5.0, x[0, 1]) < 0.015
+    assert abs(math.degrees(x[0, 2]) - 45.0) < 2.0
+    assert np.max(np.hypot(*(x[:, :2] - res.xi_d).T)) < 0.015
