@@ -1,0 +1,118 @@
+"""``p3dx emulate``: serve emulated Pioneer 3-DX robots on TCP ports and pseudo-terminals.
+
+Prints one line per robot with its endpoints, then ``ready``, and serves until SIGINT or
+SIGTERM; on exit the pty links are removed. Serving is always in real time (``--realtime`` is
+accepted for symmetry with ``p3dx run``; lock-step worlds are a library API, `p3dx.emulator.World`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import signal
+import sys
+from typing import Any
+
+from p3dx.tools.cli import ToolError
+
+
+def _pose(text: str) -> tuple[float, float, float]:
+    try:
+        x, y, yaw = (float(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"expected X_M,Y_M,YAW_DEG (e.g. 0,1.5,90), got {text!r}") from None
+    if not all(math.isfinite(v) for v in (x, y, yaw)):
+        raise argparse.ArgumentTypeError(f"expected finite numbers, got {text!r}")
+    return x, y, math.radians(yaw)
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--robots", type=int, default=None, metavar="N",
+                   help="number of robots (default 1, or as many as the world file has)")
+    p.add_argument("--tcp", type=int, default=8101, metavar="BASEPORT",
+                   help="TCP port of the first robot, next ports for the others "
+                        "(default 8101 like MobileSim; 0 = free ports)")
+    p.add_argument("--no-tcp", action="store_true", help="serve on ptys only")
+    p.add_argument("--pty", metavar="LINKPREFIX", default=None,
+                   help="also serve each robot on a pty with a symlink LINKPREFIX<index> "
+                        "(or a pattern with {i} / {name})")
+    p.add_argument("--host", default="127.0.0.1",
+                   help="address to listen on (default 127.0.0.1; 0.0.0.0 for all)")
+    p.add_argument("--world", metavar="FILE", help="world YAML: robots, poses, faults, walls")
+    p.add_argument("--pose", type=_pose, action="append", metavar="X,Y,YAW_DEG",
+                   help="start pose of a robot (repeat once per robot, in order)")
+    p.add_argument("--subtype", default="p3dx-sh", choices=("p3dx-sh", "p3dx"),
+                   help="robot subtype reported in SYNC2 and CONFIG (default p3dx-sh)")
+    p.add_argument("--name", default=None,
+                   help="robot name in SYNC2 and CONFIG (default robot1, robot2, ...)")
+    p.add_argument("--seed", type=int, default=0, help="seed for the fault and noise generators")
+    p.add_argument("--realtime", action="store_true",
+                   help="run on the wall clock (the only serving mode; accepted for symmetry)")
+
+
+def _build_world(args: argparse.Namespace) -> Any:
+    from dataclasses import replace
+
+    from p3dx.emulator import World, WorldError, default_robots, load_world
+
+    try:
+        if args.world:
+            spec = load_world(args.world)
+            robots = list(spec.robots)
+            walls = spec.walls
+            if args.robots is not None and args.robots != len(robots):
+                raise ToolError(f"--robots {args.robots}: the world file {args.world} has "
+                                f"{len(robots)} robots")
+            if args.pose:
+                if len(args.pose) != len(robots):
+                    raise ToolError(f"--pose given {len(args.pose)} times for "
+                                    f"{len(robots)} robots")
+                robots = [replace(r, pose=pose) for r, pose in zip(robots, args.pose, strict=True)]
+        else:
+            n = 1 if args.robots is None else args.robots
+            if n < 1:
+                raise ToolError(f"--robots: expected at least 1, got {n}")
+            if args.pose and len(args.pose) != n:
+                raise ToolError(f"--pose given {len(args.pose)} times for {n} robots")
+            robots = list(default_robots(n, args.pose, subtype=args.subtype))
+            walls = ()
+        if args.name:
+            robots = [replace(r, name=args.name if len(robots) == 1 else f"{args.name}{i + 1}")
+                      for i, r in enumerate(robots)]
+        return World(robots, walls=walls, seed=args.seed)
+    except WorldError as exc:
+        raise ToolError(str(exc)) from None
+
+
+def run(args: argparse.Namespace) -> int:
+    from p3dx.emulator import Server
+
+    world = _build_world(args)
+    tcp = None if args.no_tcp else args.tcp
+    if tcp is None and args.pty is None:
+        raise ToolError("--no-tcp needs --pty: the robots must be served somewhere")
+    if tcp is not None and not 0 <= tcp <= 65535 - len(world) + 1:
+        raise ToolError(f"--tcp: expected a port 0..{65536 - len(world)}, got {tcp}")
+    try:
+        server = Server(world, tcp_base=tcp, pty_prefix=args.pty, host=args.host)
+    except OSError as exc:
+        raise ToolError(str(exc)) from None
+    previous = {}
+
+    def on_signal(signum: int, frame: Any) -> None:
+        server.stop()
+
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        previous[sig] = signal.signal(sig, on_signal)
+    try:
+        for ep in server.endpoints:
+            print(ep.describe())
+        print("ready", flush=True)
+        server.serve_forever()
+    finally:
+        server.close()
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+    print("stopped", file=sys.stderr)
+    return 0
