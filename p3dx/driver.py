@@ -74,6 +74,10 @@ _SWEEP_BAUDS = (9600, 38400, 115200, 19200, 57600)
 # ARIA's radio-modem string, written on serial links before the first SYNC (2.1).
 MODEM_STRING = b"WMS2\r"
 
+# A frame left half-way this long is given up (ARIA: 100 ms); SIPs come 100 ms apart, and
+# the bytes of one frame follow each other within a few ms even at 9600 baud.
+_FLUSH_GAP_S = 0.04
+
 _TWO_PI = 2.0 * math.pi
 _DEG = math.pi / 180.0
 
@@ -547,9 +551,9 @@ class DriverCore:
         them. Before writing, the shell applies `baud` if it changed.
         """
         self._now = now
-        if self.decoder.pending and now - self._last_rx >= 0.04:
-            # A frame left half-way for 40 ms is broken (ARIA gives up after 100 ms); this
-            # also frees frames hidden behind a false header with a large count.
+        if self.decoder.pending and now >= self._last_rx + _FLUSH_GAP_S:
+            # A frame left half-way is broken; flushing also frees the frames hidden behind
+            # a false header with a large count.
             for packet in self.decoder.flush():
                 self._on_packet(packet, now)
         self._run_script(now)
@@ -571,7 +575,7 @@ class DriverCore:
         if self._script:
             t = min(t, self._script[0][0])
         if self.decoder.pending:
-            t = min(t, self._last_rx + 0.04)
+            t = min(t, self._last_rx + _FLUSH_GAP_S)
         if self.phase == "config":
             t = min(t, self._config_resend_at)
         if self.phase == "connected":
@@ -912,7 +916,7 @@ class DriverCore:
                 self._after_config(now)
             else:
                 self._send(P.ConfigRequest(1), now)
-                self._config_resend_at = now + 0.2
+                self._config_resend_at = self._next_config_resend(now)
         elif phase == "baud":
             self._baud_tick(now)
 
@@ -1137,9 +1141,14 @@ class DriverCore:
         self._config_wanted = True
         self.limits = Limits.from_params(self.params)
         self._send(P.ConfigRequest(1), now)
-        self._config_resend_at = now + 0.2
         self._deadline = now + self.config_timeout_s
+        self._config_resend_at = self._next_config_resend(now)
         self._last_sip = now  # the loss timer starts at OPEN
+
+    def _next_config_resend(self, now: float) -> float:
+        # ARIA re-sends CONFIG at most every 200 ms; none in the last few ms of the wait.
+        t = now + 0.2
+        return t if t < self._deadline - 0.01 else math.inf
 
     def _after_config(self, now: float) -> None:
         self._config_resend_at = math.inf
@@ -1221,11 +1230,18 @@ class DriverCore:
         self._last_raw = None  # the next SIP re-defines the origin: the pose carries on
 
     def _after_lost(self, now: float) -> None:
+        """In-band loss (no SIPs, controller reset): the robot may still hear us, so stop it
+        first; then sync again from the start baud."""
+        self._send(P.Vel(0), now)
+        self._send(P.RVel(0), now)
+        self._send(P.Enable(0), now)
         if not self.reconnect:
             self._fail(now, "link lost")
             return
-        self._set_baud(self.start_baud, now)
-        self._begin_sync(now, fresh=True)
+        self.phase = "lost"
+        self._deadline = math.inf
+        self._script = [(now, "baud", self.start_baud),
+                        (now, "call", lambda t: self._begin_sync(t, fresh=True))]
 
     def _finish_close(self, now: float) -> None:
         self.phase = "closed"
