@@ -32,7 +32,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass, fields, replace
+from dataclasses import dataclass, field, fields, replace
 from typing import TYPE_CHECKING, Any, Literal, NamedTuple
 
 from p3dx import protocol as P
@@ -148,8 +148,8 @@ class RobotState:
     sonar_ranges: tuple[float | None, ...]
     flags: int
     stall_bumpers: int
-    sip: P.Sip
-    config: P.Config | None = None
+    sip: P.Sip = field(repr=False)
+    config: P.Config | None = field(default=None, repr=False)
     stale: bool = False
 
     @property
