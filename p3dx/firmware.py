@@ -550,6 +550,8 @@ class Firmware:
         self._phase = 4
         self.stats.sessions += 1
         self._last_command = self._t
+        self._sip_origin = self._t  # SIP k is due at origin + k cycles (no drift)
+        self._sip_count = 1
         self._next_sip = self._t + self._sip_cycle
         self._last_sip_t = self._t
         self.sonar_on = True  # ARCOS fires the sonar from OPEN on unless told otherwise
@@ -869,9 +871,11 @@ class Firmware:
         while self._next_sip <= now + EPS_T:
             t_sip = self._next_sip
             self._integrate_to(t_sip)
-            self._next_sip = t_sip + self._sip_cycle
+            self._sip_count += 1
+            self._next_sip = self._sip_origin + self._sip_count * self._sip_cycle
             pause = self.sip_pause
-            if pause is not None and pause[0] <= t_sip - self._t0 < pause[0] + pause[1]:
+            if pause is not None and (pause[0] - EPS_T <= t_sip - self._t0
+                                      < pause[0] + pause[1] - EPS_T):
                 self.stats.sips_paused += 1
                 self._update_slow_state(t_sip)
                 continue
