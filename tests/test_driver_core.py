@@ -18,8 +18,8 @@ from hypothesis import strategies as st
 from p3dx import protocol as P
 from p3dx.driver import (
     CommandTimeout,
-    ConnectFailed,
     Connected,
+    ConnectFailed,
     DriverCore,
     Event,
     Limits,
@@ -729,9 +729,10 @@ def test_close_sends_stop_enable0_then_close1() -> None:
     core.set_velocity(0.3, 0.0, bench.t)
     bench.run(1.0)
     t0 = bench.t
+    n0 = len(bench.tx)
     core.close(t0)
     bench.run(1.0, until=lambda: core.closed)
-    after = [(t, c) for t, _, c in bench.tx if t >= t0]
+    after = [(t, c) for t, _, c in bench.tx[n0:]]
     assert [c for _, c in after] == [P.Vel(0), P.RVel(0), P.Enable(0), P.Close(1)]
     assert after[-1][0] - t0 == pytest.approx(0.1)
     assert core.closed and bench.fw is not None and bench.fw.state == "wait"
