@@ -1,0 +1,138 @@
+"""``p3dx bench driver``: SIP-to-command latency and CPU of three `Robot`s on ptys.
+
+Three emulated robots are served on pseudo-terminals by ``p3dx emulate`` in a child process
+(so that its CPU is not counted). Each `Robot` runs a trivial controller in its state callback:
+every fresh SIP gives a new velocity, whose bytes go out at once. Latency is from the SIP's
+arrival (the read that brought its last byte returned) to the write of the command returning.
+CPU is this process's user + system time over the measuring window, as a share of one core.
+Goals: p99 <= 2 ms, CPU < 5 % of one core for the three robots.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import resource
+import statistics
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+from p3dx.tools.cli import ToolError
+
+ROBOTS = 3
+
+
+def _percentile(values: list[float], q: float) -> float:
+    ordered = sorted(values)
+    k = min(len(ordered) - 1, max(0, round(q / 100.0 * (len(ordered) - 1))))
+    return ordered[k]
+
+
+def _cpu_s() -> float:
+    ru = resource.getrusage(resource.RUSAGE_SELF)
+    return ru.ru_utime + ru.ru_stime
+
+
+def _start_emulator(prefix: str) -> subprocess.Popen[str]:
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "p3dx", "emulate", "--robots", str(ROBOTS), "--no-tcp",
+         "--pty", prefix],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    assert proc.stdout is not None
+    deadline = time.monotonic() + 10.0
+    for line in proc.stdout:
+        if line.strip() == "ready":
+            return proc
+        if time.monotonic() > deadline:
+            break
+    proc.kill()
+    err = proc.stderr.read() if proc.stderr else ""
+    raise ToolError(f"the emulator did not start: {err.strip() or 'no ready line'}")
+
+
+def run(args: argparse.Namespace) -> int:
+    from p3dx.driver import Robot
+
+    cycles = 60 if args.quick else 400  # per robot; 3 robots: >= 1,200 cycles in all
+    with tempfile.TemporaryDirectory(prefix="p3dx-bench-") as tmp:
+        prefix = str(Path(tmp) / "robot")
+        emulator = _start_emulator(prefix)
+        robots: list[Robot] = []
+        try:
+            latencies: list[list[float]] = [[] for _ in range(ROBOTS)]
+            done = threading.Event()
+            measuring = threading.Event()
+            remaining = [cycles] * ROBOTS
+            lock = threading.Lock()
+
+            def controller(i: int, robot: Robot):  # noqa: ANN202
+                def on_state(state) -> None:  # noqa: ANN001
+                    # A new velocity every cycle (1 mm/s steps), so bytes always go out.
+                    k = state.seq % 200
+                    robot.set_velocity(0.1 + 0.001 * k, 0.2 if k < 100 else -0.2)
+                    if not measuring.is_set() or remaining[i] <= 0:
+                        return
+                    sent = robot.last_tx_time
+                    if sent >= state.t:
+                        latencies[i].append(sent - state.t)
+                        with lock:
+                            remaining[i] -= 1
+                            if all(r <= 0 for r in remaining):
+                                done.set()
+
+                return on_state
+
+            for i in range(ROBOTS):
+                robot = Robot.connect(f"{prefix}{i}", timeout=10.0, name=f"robot{i + 1}")
+                robots.append(robot)
+                robot.on_state(controller(i, robot))
+                robot.enable_motors()
+            time.sleep(0.5)  # settle: baud switch done, SIPs flowing
+            cpu0, wall0 = _cpu_s(), time.monotonic()
+            measuring.set()
+            if not done.wait(timeout=cycles * 0.1 * 2 + 10.0):
+                raise ToolError(f"only {sum(len(x) for x in latencies)} cycles measured")
+            cpu1, wall1 = _cpu_s(), time.monotonic()
+            counters = [r.counters() for r in robots]
+        finally:
+            for robot in robots:
+                robot.close()
+            emulator.terminate()
+            try:
+                emulator.wait(5.0)
+            except subprocess.TimeoutExpired:
+                emulator.kill()
+    pooled = [x * 1000.0 for lat in latencies for x in lat]
+    figures = {
+        "robots": ROBOTS,
+        "cycles": len(pooled),
+        "latency_p50_ms": round(statistics.median(pooled), 3),
+        "latency_p99_ms": round(_percentile(pooled, 99), 3),
+        "latency_max_ms": round(max(pooled), 3),
+        "cpu_percent_of_one_core": round(100.0 * (cpu1 - cpu0) / (wall1 - wall0), 2),
+        "window_s": round(wall1 - wall0, 1),
+        "links_lost": sum(c["lost"] for c in counters),
+        "command_timeouts": sum(c["command_timeouts"] for c in counters),
+        "cpus": os.cpu_count(),
+        "goal_latency_p99_ms": 2.0,
+        "goal_cpu_percent": 5.0,
+    }
+    if args.json:
+        print(json.dumps(figures))
+    else:
+        print(f"driver: {ROBOTS} robots on ptys at 10 Hz, trivial controller, "
+              f"{figures['cycles']} cycles over {figures['window_s']} s")
+        print(f"  SIP -> command latency  p50 {figures['latency_p50_ms']:.3f} ms   "
+              f"p99 {figures['latency_p99_ms']:.3f} ms   max {figures['latency_max_ms']:.3f} ms"
+              f"   (goal p99 <= 2 ms)")
+        print(f"  CPU  {figures['cpu_percent_of_one_core']:.2f} % of one core for "
+              f"{ROBOTS} robots   (goal < 5 %)")
+        if figures["links_lost"] or figures["command_timeouts"]:
+            print(f"  links lost {figures['sips_lost']}, command timeouts "
+                  f"{figures['command_timeouts']}")
+    return 0
