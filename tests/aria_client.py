@@ -588,6 +588,9 @@ class P2osClient:
                     state = 0
         raise ConnectError("p2os: no robot at any baud")
 
+    def enable_motors(self) -> None:
+        self.send(P.Enable(1))
+
     def drive(self, vel: int, rvel: int, duration: float) -> None:
         """Send VEL and RVEL each 100 ms and read SIPs for ``duration`` seconds."""
         end = self.tr.now() + duration
