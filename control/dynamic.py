@@ -52,18 +52,46 @@ def dynamic_control(
     s = np.asarray(state, dtype=float)
     th = np.asarray(theta, dtype=float)
     u, w = s[..., 3], s[..., 4]
-    t1, t2, t3, t4, t5, t6 = (th[..., i] for i in range(6))
-    inv_t0 = 1.0 / t0
-    accel_u = t1 * (np.asarray(ud_next, dtype=float) - u) * inv_t0
-    accel_w = t2 * (np.asarray(wd_next, dtype=float) - w) * inv_t0
-    # Minus the drift of rows 4-5: what holds the present speeds against damping.
-    hold_u = t4 * u - t3 * w * w - t1 * np.asarray(delta_u, dtype=float)
-    hold_w = (t5 * u + t6) * w - t2 * np.asarray(delta_w, dtype=float)
+    if law not in ("paper", "feedforward"):
+        raise ValueError(f"dynamic_control: law must be 'paper' or 'feedforward', got {law!r}")
+    ku_a: FloatArray | float
+    kw_a: FloatArray | float
+    if th.ndim == 1 and np.ndim(ku) == 0 and np.ndim(kw) == 0:
+        # Shared theta and gains: fold the coefficients in Python floats (cheaper than 0-d
+        # numpy arithmetic, which dominates for a handful of robots).
+        t1, t2, t3, t4, t5, t6 = th.tolist()
+        ku_a, kw_a = float(ku), float(kw)
+    else:
+        t1, t2, t3, t4, t5, t6 = (th[..., i] for i in range(6))
+        ku_a, kw_a = np.asarray(ku, dtype=float), np.asarray(kw, dtype=float)
+    # Both laws are affine in (ud, u, w^2) and (wd, w, u*w); fold the coefficients first
+    # (scalars for shared theta and gains), so that the per-robot work is a few products:
+    # uc = cu_d*ud + cu_u*u + cu_ww*w^2,  wc = cw_d*wd + cw_w*w + cw_uw*u*w.
+    gu, gw = t1 / t0, t2 / t0
     if law == "paper":
-        return ku * (accel_u + hold_u), kw * (accel_w + hold_w)
-    if law == "feedforward":
-        return ku * accel_u + hold_u, kw * accel_w + hold_w
-    raise ValueError(f"dynamic_control: law must be 'paper' or 'feedforward', got {law!r}")
+        cu_d, cu_u, cu_ww = ku_a * gu, ku_a * (t4 - gu), -ku_a * t3
+        cw_d, cw_w, cw_uw = kw_a * gw, kw_a * (t6 - gw), kw_a * t5
+        du_gain, dw_gain = -ku_a * t1, -kw_a * t2
+    else:
+        cu_d = ku_a * gu
+        cu_u, cu_ww = t4 - cu_d, -t3
+        cw_d = kw_a * gw
+        cw_w, cw_uw = t6 - cw_d, t5
+        du_gain, dw_gain = -t1, -t2
+    ud_a, wd_a = np.asarray(ud_next, dtype=float), np.asarray(wd_next, dtype=float)
+    uc = cu_d * ud_a + cu_u * u + cu_ww * (w * w)
+    wc = cw_d * wd_a + cw_w * w + cw_uw * (u * w)
+    if _nonzero(delta_u):
+        uc = uc + du_gain * np.asarray(delta_u, dtype=float)
+    if _nonzero(delta_w):
+        wc = wc + dw_gain * np.asarray(delta_w, dtype=float)
+    return uc, wc
+
+
+def _nonzero(value: ArrayLike) -> bool:
+    if isinstance(value, (int, float)):
+        return value != 0
+    return bool(np.any(value))
 
 
 def gains_from_k(

@@ -47,6 +47,7 @@ __all__ = [
     "desired_positions",
     "follower_velocity",
     "formation_control",
+    "formation_control_xy",
     "formation_error",
     "jacobian_blocks",
     "leader_velocity",
@@ -156,16 +157,22 @@ def leader_velocity(
     """
     lead = np.asarray(leader_xy, dtype=float)
     d_next = np.asarray(leader_d_next, dtype=float)
-    k = _gain_pair(kx, ky)
+    kxa = np.asarray(kx, dtype=float)
+    kya = np.asarray(ky, dtype=float)
     inv_t0 = 1.0 / t0
     if law == "paper":
-        eta = k * (d_next - lead) * inv_t0
-        return eta if rho is None else eta - k * np.asarray(rho, dtype=float)
-    if law == "feedforward":
+        fx = d_next[..., 0] - lead[..., 0]
+        fy = d_next[..., 1] - lead[..., 1]
+        ffx = ffy = 0.0
+    elif law == "feedforward":
         d_now = _required(leader_d, "leader_d")
-        eta = (d_next - d_now + k * (d_now - lead)) * inv_t0
-        return eta if rho is None else eta - np.asarray(rho, dtype=float)
-    raise ValueError(f"formation law must be 'paper' or 'feedforward', got {law!r}")
+        fx = d_now[..., 0] - lead[..., 0]
+        fy = d_now[..., 1] - lead[..., 1]
+        ffx = d_next[..., 0] - d_now[..., 0]
+        ffy = d_next[..., 1] - d_now[..., 1]
+    else:
+        raise ValueError(f"formation law must be 'paper' or 'feedforward', got {law!r}")
+    return _finish(law, fx, fy, ffx, ffy, kxa, kya, inv_t0, rho)
 
 
 def follower_velocity(
@@ -211,57 +218,16 @@ def follower_velocity(
 
     J_i is evaluated at the measured ``(alpha_i, l_i)`` as in eq. (30).
     """
-    lead = np.asarray(leader_xy, dtype=float)
-    own = np.asarray(own_xy, dtype=float)
     d_next = np.asarray(leader_d_next, dtype=float)
-    sd_next = np.asarray(shape_d_next, dtype=float)
-    kxa = np.asarray(kx, dtype=float)
-    kya = np.asarray(ky, dtype=float)
-    inv_t0 = 1.0 / t0
-
-    dx = own[..., 0] - lead[..., 0]
-    dy = own[..., 1] - lead[..., 1]
-    dist = np.hypot(dx, dy)
-    alpha = np.arctan2(dy, dx)
-    # cos/sin of the measured alpha; (1, 0) on the leader itself, as atan2(0, 0) = 0.
-    pos = dist > 0.0
-    ca = np.divide(dx, dist, out=np.ones_like(dist), where=pos)
-    sa = np.divide(dy, dist, out=np.zeros_like(dist), where=pos)
-
-    if law == "paper":
-        ref_lead, ref_shape = d_next, sd_next
-    elif law == "feedforward":
-        ref_lead = _required(leader_d, "leader_d")
-        ref_shape = _required(shape_d, "shape_d")
+    pos_next = d_next + _offsets(shape_d_next)
+    if shape_d is None:
+        pos_now = d_now = None
     else:
-        raise ValueError(f"formation law must be 'paper' or 'feedforward', got {law!r}")
-
-    e_alpha = wrap_angle(ref_shape[..., 0] - alpha)
-    e_dist = ref_shape[..., 1] - dist
-    # e_1 + J_i e_i, written with l*sin(alpha) = dy and l*cos(alpha) = dx.
-    fx = ref_lead[..., 0] - lead[..., 0] - dy * e_alpha + ca * e_dist
-    fy = ref_lead[..., 1] - lead[..., 1] + dx * e_alpha + sa * e_dist
-
-    out = np.empty(np.broadcast_shapes(fx.shape, kxa.shape, kya.shape) + (2,))
-    if law == "paper":
-        out[..., 0] = kxa * fx * inv_t0
-        out[..., 1] = kya * fy * inv_t0
-        if rho is not None:
-            r = np.asarray(rho, dtype=float)
-            out[..., 0] -= kxa * r[..., 0]
-            out[..., 1] -= kya * r[..., 1]
-        return out
-
-    # Exact desired displacement of the follower over the sample.
-    al_n, l_n = sd_next[..., 0], sd_next[..., 1]
-    al_k, l_k = ref_shape[..., 0], ref_shape[..., 1]
-    ffx = d_next[..., 0] - ref_lead[..., 0] + l_n * np.cos(al_n) - l_k * np.cos(al_k)
-    ffy = d_next[..., 1] - ref_lead[..., 1] + l_n * np.sin(al_n) - l_k * np.sin(al_k)
-    out[..., 0] = (ffx + kxa * fx) * inv_t0
-    out[..., 1] = (ffy + kya * fy) * inv_t0
-    if rho is not None:
-        out -= np.asarray(rho, dtype=float)
-    return out
+        d_now = _required(leader_d, "leader_d")
+        pos_now = d_now + _offsets(shape_d)
+    return _follower_eta(
+        leader_xy, own_xy, d_now, d_next, pos_now, pos_next, t0, kx, ky, law, rho
+    )
 
 
 def formation_control(
@@ -281,44 +247,252 @@ def formation_control(
     ``zd``, ``zd_next``: desired formation states at k and k+1 (``zd`` may be None for the
     paper law); ``kx, ky``: scalars or per-robot ``(n,)`` (broadcast against ``(..., n)``);
     ``rho``: optional ``(..., n, 2)``. The same code as :func:`leader_velocity` and
-    :func:`follower_velocity`, vectorised over all robots.
+    :func:`follower_velocity`, vectorised over all robots. For large formations prefer
+    :func:`formation_control_xy`, which takes the desired positions and needs no per-robot
+    trigonometry beyond the error angle.
     """
-    p = np.asarray(xi, dtype=float)
     zdn = np.asarray(zd_next, dtype=float)
     zdk = None if zd is None else np.asarray(zd, dtype=float)
+    return _control(
+        xi,
+        None if zdk is None else phi_inv(zdk),
+        phi_inv(zdn),
+        t0, kx, ky, law, rho,
+    )
+
+
+def formation_control_xy(
+    xi: ArrayLike,
+    xid: ArrayLike | None,
+    xid_next: ArrayLike,
+    t0: float,
+    kx: ArrayLike,
+    ky: ArrayLike,
+    *,
+    law: FormationLaw = "feedforward",
+    rho: ArrayLike | None = None,
+) -> FloatArray:
+    """:func:`formation_control` with the desired state given as positions.
+
+    ``xid = Phi^-1(zd)`` and ``xid_next = Phi^-1(zd_next)``, shape ``(..., n, 2)`` (e.g. from
+    :func:`desired_positions`). The law is the same (the error is still taken in (alpha, l)
+    and mapped through J); only the representation of the desired state differs, which saves
+    four trigonometric evaluations per robot.
+    """
+    return _control(
+        xi,
+        None if xid is None else np.asarray(xid, dtype=float),
+        np.asarray(xid_next, dtype=float),
+        t0, kx, ky, law, rho,
+    )
+
+
+def _control(
+    xi: ArrayLike,
+    xid: FloatArray | None,
+    xid_next: FloatArray,
+    t0: float,
+    kx: ArrayLike,
+    ky: ArrayLike,
+    law: str,
+    rho: ArrayLike | None,
+) -> FloatArray:
+    """Eq. (30) for all robots from the desired positions at k and k+1."""
+    p = np.asarray(xi, dtype=float)
     kxa = np.asarray(kx, dtype=float)
     kya = np.asarray(ky, dtype=float)
     r = None if rho is None else np.asarray(rho, dtype=float)
-    eta = np.empty(np.broadcast_shapes(p.shape, zdn.shape))
+    eta = np.empty(np.broadcast_shapes(p.shape, xid_next.shape))
     lead = p[..., 0, :]
     eta[..., 0, :] = leader_velocity(
         lead,
-        None if zdk is None else zdk[..., 0, :],
-        zdn[..., 0, :],
+        None if xid is None else xid[..., 0, :],
+        xid_next[..., 0, :],
         t0,
         kxa[..., 0] if kxa.ndim else kxa,
         kya[..., 0] if kya.ndim else kya,
-        law=law,
+        law=law,  # type: ignore[arg-type]
         rho=None if r is None else r[..., 0, :],
     )
-    eta[..., 1:, :] = follower_velocity(
+    _follower_eta(
         lead[..., None, :],
         p[..., 1:, :],
-        None if zdk is None else zdk[..., :1, :],
-        zdn[..., :1, :],
-        None if zdk is None else zdk[..., 1:, :],
-        zdn[..., 1:, :],
+        None if xid is None else xid[..., :1, :],
+        xid_next[..., :1, :],
+        None if xid is None else xid[..., 1:, :],
+        xid_next[..., 1:, :],
         t0,
         kxa[..., 1:] if kxa.ndim else kxa,
         kya[..., 1:] if kya.ndim else kya,
-        law=law,
-        rho=None if r is None else r[..., 1:, :],
+        law,
+        None if r is None else r[..., 1:, :],
+        out=eta[..., 1:, :],
     )
     return eta
 
 
-def _gain_pair(kx: ArrayLike, ky: ArrayLike) -> FloatArray:
-    return np.stack(np.broadcast_arrays(np.asarray(kx, float), np.asarray(ky, float)), axis=-1)
+def _offsets(shape_rows: ArrayLike) -> FloatArray:
+    """``(alpha, l)`` rows -> the follower's offset ``l (cos alpha, sin alpha)`` from the leader."""
+    s = np.asarray(shape_rows, dtype=float)
+    out = np.empty(s.shape)
+    out[..., 0] = s[..., 1] * np.cos(s[..., 0])
+    out[..., 1] = s[..., 1] * np.sin(s[..., 0])
+    return out
+
+
+# Guards the division by the measured distance (a follower exactly on its leader).
+_TINY = 1e-300
+
+
+def _follower_eta(
+    leader_xy: ArrayLike,
+    own_xy: ArrayLike,
+    leader_d: ArrayLike | None,
+    leader_d_next: ArrayLike,
+    pos_d: ArrayLike | None,
+    pos_d_next: ArrayLike,
+    t0: float,
+    kx: ArrayLike,
+    ky: ArrayLike,
+    law: str,
+    rho: ArrayLike | None,
+    out: FloatArray | None = None,
+) -> FloatArray:
+    """Block row i of eq. (30), with the follower's desired state given as its desired
+    position ``pos_d`` (= leader_d + l_d (cos alpha_d, sin alpha_d)) at k and k+1.
+
+    This is the whole cost at 10,000 robots, hence the style: one arctan and no other
+    per-robot trigonometry, and in-place arithmetic on five work arrays (every fresh
+    temporary of that size costs page faults, more than the arithmetic).
+    """
+    lead = np.asarray(leader_xy, dtype=float)
+    own = np.asarray(own_xy, dtype=float)
+    d_next = np.asarray(leader_d_next, dtype=float)
+    p_next = np.asarray(pos_d_next, dtype=float)
+    if law == "paper":
+        tgt_lead, tgt_pos = d_next, p_next
+    elif law == "feedforward":
+        tgt_lead = _required(leader_d, "leader_d")
+        tgt_pos = _required(pos_d, "shape_d")
+    else:
+        raise ValueError(f"formation law must be 'paper' or 'feedforward', got {law!r}")
+    lx, ly = lead[..., 0], lead[..., 1]
+    tlx, tly = tgt_lead[..., 0], tgt_lead[..., 1]
+    # Desired (ox, oy) and measured (dx, dy) offsets from the leader, as full-size arrays.
+    ox = tgt_pos[..., 0] - tlx
+    oy = tgt_pos[..., 1] - tly
+    dx = own[..., 0] - lx
+    dy = own[..., 1] - ly
+    full = np.broadcast_shapes(np.shape(ox), np.shape(dx))
+    if not full:
+        # One follower: work on shape (1,) (numpy turns 0-d results into scalars, which
+        # the in-place arithmetic cannot use) and hand back shape (2,).
+        one = _follower_eta(
+            lead, own[None, :], leader_d, d_next, pos_d, p_next[None, :], t0, kx, ky, law,
+            None if rho is None else np.asarray(rho, dtype=float)[None, :],
+        )[0]
+        if out is not None:
+            out[...] = one
+        return one
+    if ox.shape != full:
+        ox, oy = np.broadcast_to(ox, full).copy(), np.broadcast_to(oy, full).copy()
+    if dx.shape != full:
+        dx, dy = np.broadcast_to(dx, full).copy(), np.broadcast_to(dy, full).copy()
+
+    # e_alpha = wrap(alpha_d - alpha), the angle from the measured offset to the desired
+    # one: atan2(cross, dot) -> ea.
+    ea = dx * oy
+    tmp = dy * ox
+    ea -= tmp
+    dot = np.multiply(dx, ox, out=tmp)
+    scratch = dy * oy
+    dot += scratch
+    _angle_into(ea, dot, scratch)
+    # l_d -> ox, l -> oy (floored: on the leader itself the J_i term vanishes, alpha being
+    # undefined there), then ox = l_d / l - 1.
+    ox *= ox
+    oy *= oy
+    ox += oy
+    np.sqrt(ox, out=ox)
+    np.multiply(dx, dx, out=oy)
+    np.multiply(dy, dy, out=tmp)
+    oy += tmp
+    np.sqrt(oy, out=oy)
+    np.maximum(oy, _TINY, out=oy)
+    ox /= oy
+    ox -= 1.0
+    # e_1 + J_i e_i with l sin(alpha) = dy, l cos(alpha) = dx, hence
+    # cos(alpha) (l_d - l) = dx (l_d / l - 1):
+    fx = np.multiply(dx, ox, out=oy)
+    fx -= np.multiply(dy, ea, out=tmp)
+    fx += tlx - lx
+    fy = np.multiply(dy, ox, out=scratch)
+    fy += np.multiply(dx, ea, out=tmp)
+    fy += tly - ly
+    if law == "paper":
+        ffx = ffy = 0.0
+    else:
+        ffx = np.subtract(p_next[..., 0], tgt_pos[..., 0], out=dx)
+        ffy = np.subtract(p_next[..., 1], tgt_pos[..., 1], out=dy)
+    return _finish(law, fx, fy, ffx, ffy, np.asarray(kx, float), np.asarray(ky, float),
+                   1.0 / t0, rho, out)
+
+
+def _angle_into(cross: FloatArray, dot: FloatArray, scratch: FloatArray) -> None:
+    """``cross <- atan2(cross, dot)`` in (-pi, pi], 0 for a zero vector; clobbers scratch.
+
+    arctan of the ratio plus the half-turn where dot < 0: cheaper than np.arctan2.
+    """
+    half = np.copysign(np.pi, cross, out=scratch)
+    half *= dot < 0.0
+    with np.errstate(divide="ignore", invalid="ignore"):
+        cross /= dot
+    np.arctan(cross, out=cross)
+    cross += half
+    cross[cross == -np.pi] = np.pi  # atan2's -pi for cross = -0.0
+    cross[np.isnan(cross)] = 0.0  # 0/0: a zero vector
+
+
+def _finish(
+    law: str,
+    fx: FloatArray,
+    fy: FloatArray,
+    ffx: FloatArray | float,
+    ffy: FloatArray | float,
+    kx: FloatArray,
+    ky: FloatArray,
+    inv_t0: float,
+    rho: ArrayLike | None,
+    out: FloatArray | None = None,
+) -> FloatArray:
+    """eta = (ff + K f) / t0 - (K if paper else 1) rho, stacked to ``(..., 2)``.
+
+    Works in place on fx and fy when they are arrays of the full shape.
+    """
+    shape = np.broadcast_shapes(np.shape(fx), kx.shape, ky.shape)
+    if out is None:
+        out = np.empty(shape + (2,))
+    if np.shape(fx) == shape and isinstance(fx, np.ndarray) and fx.base is None:
+        fx *= kx
+        fy *= ky
+    else:
+        fx = kx * fx
+        fy = ky * fy
+    fx += ffx
+    fy += ffy
+    fx *= inv_t0
+    fy *= inv_t0
+    if rho is not None:
+        r = np.asarray(rho, dtype=float)
+        if law == "paper":
+            fx -= kx * r[..., 0]
+            fy -= ky * r[..., 1]
+        else:
+            fx -= r[..., 0]
+            fy -= r[..., 1]
+    out[..., 0] = fx
+    out[..., 1] = fy
+    return out
 
 
 def _required(value: ArrayLike | None, name: str) -> FloatArray:
@@ -343,10 +517,37 @@ def velocity_map(
     ``psi``: ``(...)`` measured headings, ``a``: float or per-robot.
     """
     e = np.asarray(eta, dtype=float)
-    p = np.asarray(psi, dtype=float)
-    c, s = np.cos(p), np.sin(p)
+    c, s = _cos_sin(psi)
     ex, ey = e[..., 0], e[..., 1]
-    return ex * c + ey * s, (ey * c - ex * s) / np.asarray(a, dtype=float)
+    ud = ex * c
+    ud += ey * s
+    wd = ey * c
+    wd -= ex * s
+    wd /= a
+    return ud, wd
+
+
+def _cos_sin(angle: ArrayLike) -> tuple[FloatArray, FloatArray]:
+    """cos and sin from one tan of the half angle, in place.
+
+    Half the cost of np.cos plus np.sin, and as accurate: tan is correctly rounded and the
+    rest is rational (at +-pi, tan(pi/2) is 1.6e16 in floating point, and the formulas give
+    -1 and 1.2e-16). Always at least 1-d inside, so that one robot gets the same bits as
+    the same robot among many.
+    """
+    p = np.asarray(angle, dtype=float)
+    s = np.multiply(p.reshape(-1) if p.ndim == 0 else p, 0.5)
+    np.tan(s, out=s)
+    c = s * s
+    d = c + 1.0
+    np.reciprocal(d, out=d)
+    np.subtract(1.0, c, out=c)
+    c *= d
+    s *= d
+    s *= 2.0
+    if p.ndim == 0:
+        return c[0], s[0]
+    return c, s
 
 
 def offset_velocity(u: ArrayLike, w: ArrayLike, psi: ArrayLike, a: ArrayLike) -> FloatArray:
@@ -384,6 +585,9 @@ class Shape:
             raise ValueError(f"Shape: every distance l must be > 0 m, got {dist.tolist()}")
         object.__setattr__(self, "l", dist)
         object.__setattr__(self, "bearing", wrap_angle(bearing))
+        offsets = np.stack([dist * np.cos(self.bearing), dist * np.sin(self.bearing)], axis=-1)
+        offsets.setflags(write=False)
+        object.__setattr__(self, "_offsets", offsets)
 
     @property
     def n_robots(self) -> int:
@@ -392,7 +596,7 @@ class Shape:
 
     def offsets(self) -> FloatArray:
         """Follower positions in the leader's frame (x forward, y left), shape ``(n-1, 2)``."""
-        return np.stack([self.l * np.cos(self.bearing), self.l * np.sin(self.bearing)], axis=-1)
+        return self._offsets.copy()  # type: ignore[attr-defined]
 
 
 def triangle(l2: float, l3: float, theta_f: float) -> Shape:
@@ -474,5 +678,18 @@ def desired_formation(leader_xy: ArrayLike, heading: ArrayLike, shape: Shape) ->
 
 
 def desired_positions(leader_xy: ArrayLike, heading: ArrayLike, shape: Shape) -> FloatArray:
-    """Desired positions ``xi_d = Phi^-1(zd)`` of every robot, ``(..., n, 2)``."""
-    return phi_inv(desired_formation(leader_xy, heading, shape))
+    """Desired positions ``xi_d = Phi^-1(zd)`` of every robot, ``(..., n, 2)``.
+
+    The shape's offsets in the leader frame, rotated by the heading: one cos/sin per
+    formation, not per robot.
+    """
+    lead = np.asarray(leader_xy, dtype=float)
+    hd = np.asarray(heading, dtype=float)
+    off = shape._offsets  # type: ignore[attr-defined]
+    batch = np.broadcast_shapes(lead.shape[:-1], hd.shape)
+    out = np.empty(batch + (len(off) + 1, 2))
+    c, s = np.cos(hd)[..., None], np.sin(hd)[..., None]
+    out[..., 0, :] = lead
+    out[..., 1:, 0] = lead[..., None, 0] + c * off[:, 0] - s * off[:, 1]
+    out[..., 1:, 1] = lead[..., None, 1] + s * off[:, 0] + c * off[:, 1]
+    return out

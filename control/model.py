@@ -169,9 +169,17 @@ def step(
     return out
 
 
+_TWO_PI = 2.0 * math.pi
+_INV_TWO_PI = 1.0 / _TWO_PI
+
+
 def wrap_angle(angle: ArrayLike) -> FloatArray:
-    """Wrap angles to (-pi, pi]."""
-    return np.pi - np.mod(np.pi - np.asarray(angle, dtype=float), 2.0 * np.pi)
+    """Wrap angles to (-pi, pi] (a float array, 0-d for a scalar)."""
+    x = np.asarray(angle, dtype=float)
+    # Round to the nearest turn (cheaper than np.mod), then fix the two ends, which
+    # rounding can leave one ulp outside.
+    r = x - _TWO_PI * np.rint(x * _INV_TWO_PI)
+    return r + _TWO_PI * ((r <= -math.pi).astype(float) - (r > math.pi))
 
 
 def steady_state(command: ArrayLike, theta: ArrayLike) -> FloatArray:
