@@ -367,3 +367,79 @@ def test_velocity_map_vectorised(eta, psi):
     for i in range(6):
         u1, w1 = fm.velocity_map(eta[i], psi[i], a[i])
         assert (ud[i], wd[i]) == (u1, w1)
+
+
+# --- the desired-position form and the fast paths -------------------------------------------
+
+
+@settings(max_examples=30)
+@given(st.integers(2, 8), st.integers(0, 2**32 - 1), st.sampled_from(["paper", "feedforward"]))
+def test_control_from_positions_equals_control_from_formation_states(n, seed, law):
+    rng = np.random.default_rng(seed)
+    xi = rng.uniform(-5, 5, (3, n, 2))  # a batch of three formations
+    shape = fm.wedge(n, rng.uniform(0.3, 2.0), rng.uniform(0, 2 * math.pi))
+    lead, heading = rng.uniform(-5, 5, (3, 2)), rng.uniform(-4, 4, 3)
+    zd = fm.desired_formation(lead, heading, shape)
+    zdn = fm.desired_formation(lead + 0.03, heading + 0.01, shape)
+    kx, ky = rng.uniform(0.1, 0.9, n), rng.uniform(0.1, 0.9, n)
+    a = fm.formation_control(xi, zd, zdn, T0, kx, ky, law=law)
+    b = fm.formation_control_xy(xi, fm.phi_inv(zd), fm.phi_inv(zdn), T0, kx, ky, law=law)
+    np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-9)
+
+
+@given(st.tuples(coords, coords), st.floats(-20, 20), st.integers(2, 12), st.floats(0.2, 3))
+def test_desired_positions_is_phi_inv_of_the_desired_formation(lead, heading, n, spacing):
+    shape = fm.wedge(n, spacing, 1.1)
+    np.testing.assert_allclose(
+        fm.desired_positions(lead, heading, shape),
+        fm.phi_inv(fm.desired_formation(lead, heading, shape)),
+        rtol=1e-12, atol=1e-9,
+    )
+
+
+def test_exactly_opposite_bearing_error_is_plus_pi():
+    # Follower straight ahead of the leader, wanted straight behind: e_alpha = +pi, so it
+    # goes round counter-clockwise (the J_i row (-l sin a, l cos a) e_alpha at a = 0).
+    lead = np.array([0.0, 0.0])
+    eta = fm.follower_velocity(lead, np.array([1.0, 0.0]), lead, lead,
+                               np.array([math.pi, 1.0]), np.array([math.pi, 1.0]), T0, 1.0, 1.0)
+    np.testing.assert_allclose(eta * T0, [0.0, math.pi], atol=1e-12)
+
+
+def test_velocity_map_at_half_turn_headings():
+    for psi in (math.pi, -math.pi, np.array([math.pi, -math.pi, 0.0, 1e-12])):
+        ud, wd = fm.velocity_map(np.array([1.0, 2.0]) * np.ones(np.shape(psi) + (2,)), psi, 0.2)
+        c, s = np.cos(psi), np.sin(psi)
+        np.testing.assert_allclose(ud, c + 2 * s, atol=1e-15)
+        np.testing.assert_allclose(wd, (2 * c - s) / 0.2, atol=1e-14)
+
+
+def test_tangent_feedforward_would_leave_a_steady_error():
+    # Why the feedforward uses the exact increment Phi^-1(zd(k+1)) - Phi^-1(zd(k)): the
+    # tangent J(zd(k)) (zd(k+1) - zd(k)) misses the chord of a turning formation, and the
+    # feedback then holds a steady error (here about a millimetre).
+    ref = circle_ref(2.0, 0.5)  # 14 deg/s
+    shape = fm.triangle(1.5, 1.5, math.radians(60))
+    k = 0.35
+    p, h = ref(0)
+    tangent = exact = fm.desired_positions(p, h, shape)
+    for i in range(400):
+        (p0, h0), (p1, h1) = ref(i), ref(i + 1)
+        zd, zdn = fm.desired_formation(p0, h0, shape), fm.desired_formation(p1, h1, shape)
+        exact = exact + T0 * fm.formation_control(exact, zd, zdn, T0, k, k)
+        fb = fm.formation_control(tangent, zd, zd, T0, k, k)  # feedback only
+        ff = fm.apply_jacobian(zd, fm.formation_error(zd, zdn)) / T0
+        tangent = tangent + T0 * (fb + ff)
+    p, h = ref(400)
+    xd = fm.desired_positions(p, h, shape)
+    assert np.abs(exact - xd).max() < 1e-9
+    assert np.abs(tangent - xd).max() > 1e-5
+
+
+def test_bench_control_measures_every_size():
+    from p3dx.tools import bench_control
+
+    rows = bench_control.measure(quick=True)
+    assert [r["robots"] for r in rows] == [3, 100, 1000, 10000]
+    for r in rows:
+        assert r["control_step_ms"] > 0 and r["model_step_10ms_ms"] > 0

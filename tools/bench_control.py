@@ -91,7 +91,7 @@ def measure(quick: bool = False) -> list[dict[str, float]]:
         c = _case(n, rng)
         runs = max(20, (20000 if n <= 100 else 200000 // n))
         if quick:
-            runs = max(5, runs // 20)
+            runs = max(5, runs // 100)
         rows.append(
             {
                 "robots": n,
