@@ -419,6 +419,7 @@ class DriverCore:
 
         self.stats = DriverStats()
         self.decoder = P.Decoder("robot")
+        self._decoded = P.DecoderStats()  # the counts of the decoders drained before
         self.phase: Phase = "idle"
         self.identity: Identity | None = None
         self.config: P.Config | None = None
@@ -442,6 +443,8 @@ class DriverCore:
         self._hunt_index = 0
         self._config_resend_at = math.inf
         self._config_wanted = False
+        self._sips_since_open = 0
+        self._open_retried = False
         self._baud_wait_from = 0.0
         self._baud_give_up = math.inf
         self._baud_target = 0
@@ -493,12 +496,20 @@ class DriverCore:
         return self.params.switch_to_baud if self.params is not None else 0
 
     def counters(self) -> dict[str, int]:
-        """Every counter of the core and its decoder, as one flat dict."""
+        """Every counter of the core and its decoders, as one flat dict."""
         out = {f.name: getattr(self.stats, f.name) for f in fields(self.stats)}
-        d = self.decoder.stats
+        d, old = self.decoder.stats, self._decoded
         for f in fields(d):
-            out[f.name if f.name != "frames" else "frames_rx"] = getattr(d, f.name)
+            name = f.name if f.name != "frames" else "frames_rx"
+            out[name] = getattr(d, f.name) + getattr(old, f.name)
         return out
+
+    def _drain(self) -> None:
+        """Drop the bytes received so far (a new decoder); keep their counts."""
+        d, old = self.decoder.stats, self._decoded
+        for f in fields(d):
+            setattr(old, f.name, getattr(old, f.name) + getattr(d, f.name))
+        self.decoder = P.Decoder("robot")
 
     # -- driving the core ------------------------------------------------------------------
 
@@ -913,7 +924,7 @@ class DriverCore:
             self._send_sync(now, 0)
         elif phase == "config":
             if now >= self._deadline:
-                self._after_config(now)
+                self._config_timeout(now)
             else:
                 self._send(P.ConfigRequest(1), now)
                 self._config_resend_at = self._next_config_resend(now)
@@ -974,7 +985,8 @@ class DriverCore:
 
     def _begin_sync(self, now: float, fresh: bool) -> None:
         self._script.clear()
-        self.decoder = P.Decoder("robot") if fresh else self.decoder
+        if fresh:
+            self._drain()
         if fresh:
             self._attempts = 0
             self._no_reply = 0
@@ -1079,7 +1091,7 @@ class DriverCore:
                 self._after_lost(now)
             elif phase == "sync":
                 self._answered = True
-                self.decoder = P.Decoder("robot")
+                self._drain()
                 self._send_sync(now, 0)
             return
         if phase == "sync":
@@ -1144,6 +1156,20 @@ class DriverCore:
         self._deadline = now + self.config_timeout_s
         self._config_resend_at = self._next_config_resend(now)
         self._last_sip = now  # the loss timer starts at OPEN
+        self._sips_since_open = 0
+        self._open_retried = False
+
+    def _config_timeout(self, now: float) -> None:
+        if self._sips_since_open == 0 and not self._open_retried:
+            # Neither CONFIG nor a SIP: the OPEN itself was probably lost on the line.
+            self._open_retried = True
+            self._events.append(Notice(now, "no SIP and no CONFIG after OPEN: OPEN again"))
+            self._send(P.Open(1), now)
+            self._send(P.ConfigRequest(1), now)
+            self._deadline = now + 0.5
+            self._config_resend_at = math.inf
+            return
+        self._after_config(now)
 
     def _next_config_resend(self, now: float) -> float:
         # ARIA re-sends CONFIG at most every 200 ms; none in the last few ms of the wait.
@@ -1160,7 +1186,7 @@ class DriverCore:
             self._deadline = math.inf
             self._baud_target = target
             self._baud_from = self.baud
-            self.decoder = P.Decoder("robot")  # drain
+            self._drain()
             self._send(P.HostBaud(BAUD_CODES[target]), now)
             self._baud_wait_from = now + 0.02
             self._script = [
@@ -1194,7 +1220,7 @@ class DriverCore:
     def _set_baud(self, baud: int, now: float) -> None:
         if baud != self.baud:
             self.baud = baud
-            self.decoder = P.Decoder("robot")
+            self._drain()
             self._events.append(SetBaud(now, baud))
 
     def _connected(self, now: float) -> None:
@@ -1256,6 +1282,7 @@ class DriverCore:
         assert params is not None
         self.stats.sips += 1
         self._seq += 1
+        self._sips_since_open += 1
         self._last_sip = now
         x15 = sip.xpos & 0x7FFF
         y15 = sip.ypos & 0x7FFF

@@ -467,10 +467,11 @@ class Robot:
                 events = self.core.feed(data, now) if data else []
                 self._pump(now)
                 events += self.core.take_events()
-            if data and self._log is not None:
-                self._log_rx(now, data)
             if events:
                 self._dispatch(events)
+            if data and self._log is not None:
+                # After the callbacks: a controller's command does not wait for the log.
+                self._log_rx(now, data)
 
     def _read(self, port: serial.SerialBase, wait: float) -> bytes:
         if self._selectable:

@@ -29,6 +29,7 @@ from p3dx.driver import (
     SetBaud,
     State,
 )
+from p3dx.emulator import Faults, RobotSpec, World
 from p3dx.firmware import Firmware
 from p3dx.params import builtin_params
 
@@ -222,6 +223,28 @@ def test_no_config_reply_uses_params_limits_and_takes_a_second_longer() -> None:
     assert all(b - a >= 0.2 - 1e-9 for a, b in zip(configs, configs[1:], strict=False))
 
 
+def test_a_lost_open_is_sent_again() -> None:
+    dec = P.Decoder("client")
+    dropped = []
+
+    def drop_first_open(data: bytes) -> bytes:
+        out = b""
+        for c in dec.feed(data):
+            if c == P.Open(1) and not dropped:
+                dropped.append(c)
+                continue
+            out += c.encode()
+        return out
+
+    fw = sh_firmware()
+    bench = Bench(DriverCore(link="tcp"), fw, to_fw=drop_first_open)
+    ev = bench.connect()
+    assert dropped and ev.config is not None
+    assert [c for _, _, c in bench.tx].count(P.Open(1)) == 2
+    bench.run(0.5)
+    assert len(bench.states) >= 4 and not bench.of(Lost)
+
+
 def test_robot_already_open_and_streaming_is_closed_then_synced() -> None:
     fw = sh_firmware()
     # A previous client opened the robot, enabled the motors and left it driving.
@@ -252,7 +275,7 @@ def test_junk_before_every_reply_is_skipped() -> None:
     assert ev.config is not None
     bench.run(1.0)
     assert len(bench.states) >= 9
-    assert bench.core.decoder.stats.skipped_bytes >= len(junk)
+    assert bench.core.counters()["skipped_bytes"] >= len(junk)
 
 
 def test_wrong_baud_first_hunts_the_robots_rate() -> None:
@@ -714,8 +737,51 @@ def test_one_percent_corrupt_bytes_lose_proportional_sips_and_never_crash() -> N
     expected = 0.99 ** len(bench.states[-1][0].sip.encode())
     assert sent > 2900
     assert got / sent == pytest.approx(expected, abs=0.03)
-    assert bench.core.decoder.stats.bad_checksums > 0.5 * (sent - got)
+    assert bench.core.counters()["bad_checksums"] > 0.5 * (sent - got)
     assert bench.core.connected
+
+
+class WorldRobot:
+    """Robot 0 of an emulator `World` (with its link faults) in the place of a firmware."""
+
+    def __init__(self, world: World) -> None:
+        self.world = world
+        self.fw = world.robot(0)
+
+    def feed(self, data: bytes, t: float) -> bytes:
+        return self.world.feed(0, data, t)
+
+    def advance(self, t: float) -> bytes:
+        return self.world.advance(t)[0]
+
+    def next_deadline(self) -> float:
+        return self.world.next_deadline()
+
+    def true_pose(self, t: float) -> tuple[float, float, float]:
+        return self.fw.true_pose(t)
+
+    @property
+    def host_baud(self) -> int:
+        return self.fw.host_baud
+
+
+def test_emulator_link_flipping_one_percent_of_bits_both_ways() -> None:
+    world = World([RobotSpec(faults=Faults(flip_p=0.01))], seed=3)
+    robot = WorldRobot(world)
+    bench = Bench(DriverCore(link="tcp"), robot)  # type: ignore[arg-type]
+    bench.connect(timeout=60.0)
+    _drive(bench, 0.3, 0.1)
+    sent0, got0 = robot.fw.stats.sips, bench.core.stats.sips
+    bench.run(100.0)
+    sent = robot.fw.stats.sips - sent0
+    got = bench.core.stats.sips - got0
+    lengths = [len(s.sip.encode()) for s, _ in bench.states[-200:]]
+    expected = 0.99 ** (sum(lengths) / len(lengths))
+    assert got / sent == pytest.approx(expected, abs=0.06)
+    assert bench.core.counters()["bad_checksums"] > 0
+    # whatever was lost, the driver came back each time and is driving
+    assert len(bench.of(Reconnected)) == len(bench.of(Lost))
+    assert bench.states[-1][0].t > bench.t - 1.0
 
 
 # ---------------------------------------------------------------------------------------------

@@ -26,6 +26,7 @@ from p3dx import protocol as P
 from p3dx.driver import CommandTimeout, ConnectError, Event, Lost, Reconnected, Robot
 from p3dx.emulator import RobotSpec, Server, World
 from p3dx.link import _open_error
+from p3dx.paths import fixture
 from p3dx.tools import cli
 
 
@@ -238,8 +239,10 @@ def test_unknown_subtype_is_refused(tmp_path: Path) -> None:
     try:
         with pytest.raises(ConnectError, match="unknown subtype 'p3dx-zz'"):
             Robot.connect(e.tcp, timeout=3.0)
-        with Robot.connect(e.tcp, params=builtin_params("p3dx-sh"), timeout=3.0) as robot:
+        # a parameter file given by path (YAML or ARIA .p) is used whatever the subtype
+        with Robot.connect(e.tcp, params=fixture("params", "p3dx.yaml"), timeout=3.0) as robot:
             assert robot.identity.subtype == "p3dx-zz"
+            assert robot.params is not None and robot.params.dist_conv_factor == 0.485
     finally:
         e.stop()
 
