@@ -443,3 +443,41 @@ def test_bench_control_measures_every_size():
     assert [r["robots"] for r in rows] == [3, 100, 1000, 10000]
     for r in rows:
         assert r["control_step_ms"] > 0 and r["model_step_10ms_ms"] > 0
+
+
+def full_loop(formation_law, dynamic_law, seconds=30.0, k=0.35, ku=0.8):
+    """The paper's circle case through eq. (30), the velocity map, eq. (23), saturation and
+    the plant of eq. (1); returns per-robot position errors from 20 s on."""
+    from p3dx.control import dynamic, model, trajectory
+
+    ref = trajectory.Reference([trajectory.Circle(5.0, 0.2625, turns=1.0)])
+    shape = fm.triangle(1.0, 1.0, math.radians(60))
+    s = np.array([[0.5, 0, 0, 0, 0], [-1.5, 0, 0, 0, 0], [-0.5, 0, 0, 0, 0]], float)
+    errors = []
+    for i in range(round(seconds / T0)):
+        r0, r1 = ref.sample(i * T0), ref.sample((i + 1) * T0)
+        xd = fm.desired_positions((r0.x, r0.y), r0.psi, shape)
+        xdn = fm.desired_positions((r1.x, r1.y), r1.psi, shape)
+        eta = fm.formation_control_xy(s[:, :2], xd, xdn, T0, k, k, law=formation_law)
+        ud, wd = fm.velocity_map(eta, s[:, 2], model.A_PAPER)
+        uc, wc = dynamic.dynamic_control(s, ud, wd, model.THETA_PAPER, T0, ku, ku,
+                                         law=dynamic_law)
+        uc, wc = dynamic.saturate(uc, wc, 1.2, math.radians(300))
+        s = model.step(s, np.column_stack([uc, wc]), model.THETA_PAPER, model.A_PAPER, T0)
+        if (i + 1) * T0 >= 20.0:
+            errors.append(np.hypot(*(xdn - s[:, :2]).T))
+    return np.array(errors).max(axis=0)
+
+
+def test_full_loop_lags_as_notes_predict():
+    from p3dx.control import dynamic, model
+
+    rho = dynamic.velocity_ratio(model.THETA_PAPER, T0, 0.8)
+    # Paper laws: v t0 (1/(k rho) - 1), ~57 mm, the level of the paper's reported errors.
+    paper = full_loop("paper", "paper")
+    assert paper[0] == pytest.approx(0.2625 * T0 * (1 / (0.35 * rho) - 1), rel=0.01)
+    # Feedforward formation law with eq. (23) as printed: v t0 (1 - rho)/(k rho), ~8 mm.
+    mixed = full_loop("feedforward", "paper")
+    assert mixed[0] == pytest.approx(0.2625 * T0 * (1 - rho) / (0.35 * rho), rel=0.01)
+    # Both feedforward: what is left is the heading turning within a sample, < 1 mm.
+    assert full_loop("feedforward", "feedforward").max() < 1e-3
