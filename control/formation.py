@@ -22,6 +22,13 @@ form that is ``eta = J(z) e / T0`` blockwise, which is what the code does: no de
 matrix, no solve, no 1/l term (the dense ``D = T0 J^-1`` has 1/l entries and blows up as a
 follower nears the leader). Note det J = prod(-l_i) = (-1)^(n-1) prod(l_i) with this column
 order; Remark 2's "prod(l_i)" holds up to sign.
+
+Inside, the controller works from desired *positions* ``xi_d = Phi^-1(zd)``: the bearing
+error ``wrap(alpha_d - alpha)`` is the angle between the measured and the desired offset
+from the leader, and ``J_i`` uses ``l sin(alpha) = dy``, ``l cos(alpha) = dx``. That is the
+same law with one arctan per follower and no other trigonometry, which keeps a step for
+10,000 robots under a millisecond (``p3dx bench control``). :func:`formation_control` takes
+``zd`` as the paper does; :func:`formation_control_xy` takes ``xi_d`` and is the fast path.
 """
 
 from __future__ import annotations
