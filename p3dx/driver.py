@@ -36,7 +36,7 @@ from dataclasses import dataclass, field, fields, replace
 from typing import TYPE_CHECKING, Any, Literal, NamedTuple
 
 from p3dx import protocol as P
-from p3dx.params import RobotParams, UnknownRobotError, builtin_params
+from p3dx.params import BUILTIN_SUBTYPES, RobotParams, UnknownRobotError, builtin_params
 
 if TYPE_CHECKING:
     from p3dx.link import Robot
@@ -1131,13 +1131,16 @@ class DriverCore:
         self.identity = identity
         params = self.given_params
         if params is None:
-            try:
-                params = builtin_params(identity.subtype)
-            except UnknownRobotError as exc:
+            params = _params_for_subtype(identity.subtype)
+            if params is None:
                 self._send(P.Close(1), now)
                 self._fail(now, f"robot {identity.name!r} has unknown subtype "
-                                f"{identity.subtype!r} ({exc}); give a params file")
+                                f"{identity.subtype!r} (built-in: {', '.join(BUILTIN_SUBTYPES)});"
+                                f" give a params file (YAML or ARIA .p)")
                 return
+            if params.subtype != identity.subtype:
+                self._events.append(Notice(now, f"subtype {identity.subtype!r}: using the "
+                                                f"{params.subtype!r} parameters"))
         self.params = params
         self._heading_period = _heading_period(params.angle_conv_factor)
         self._sonar_ranges = [None] * len(params.sonar_poses)
@@ -1354,6 +1357,19 @@ class DriverCore:
         )
         if self.phase == "connected":
             self._events.append(State(now, state))
+
+
+def _params_for_subtype(subtype: str) -> RobotParams | None:
+    """Built-in parameters of ``subtype``, or of its family for ARIA's accessory variants
+    (``p3dx-sh-lms500`` is a ``p3dx-sh`` with a laser: same wheels, same counters)."""
+    try:
+        return builtin_params(subtype)
+    except UnknownRobotError:
+        pass
+    for family in sorted(BUILTIN_SUBTYPES, key=len, reverse=True):
+        if subtype.startswith(family + "-"):
+            return builtin_params(family)
+    return None
 
 
 def _round_within(value: float, limit: float) -> int:

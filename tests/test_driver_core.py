@@ -327,22 +327,26 @@ def test_silent_serial_robot_tries_every_baud_then_fails() -> None:
 
 
 def test_unknown_subtype_is_refused_unless_params_are_given() -> None:
-    bench = Bench(DriverCore(link="tcp"), sh_firmware(subtype="p3dx-foo"))
+    bench = Bench(DriverCore(link="tcp"), sh_firmware(subtype="p3at-sh"))
     bench.run(5.0, until=lambda: bench.core.closed)
     (failed,) = bench.of(ConnectFailed)
-    assert "p3dx-foo" in failed.reason and "params" in failed.reason
+    assert "p3at-sh" in failed.reason and "params" in failed.reason
     assert bench.tx[-1][2] == P.Close(1)
     assert not bench.of(Connected)
 
-    given = Bench(DriverCore(SH, link="tcp"), sh_firmware(subtype="p3dx-foo"))
+    given = Bench(DriverCore(SH, link="tcp"), sh_firmware(subtype="p3at-sh"))
     ev = given.connect()
-    assert ev.identity.subtype == "p3dx-foo" and ev.params is SH
+    assert ev.identity.subtype == "p3at-sh" and ev.params is SH
 
 
 def test_subtype_chooses_params() -> None:
     bench = Bench(DriverCore(link="tcp"), Firmware(DX))
     ev = bench.connect()
     assert ev.params.subtype == "p3dx" and ev.params.dist_conv_factor == pytest.approx(0.485)
+    # ARIA's accessory variants use their family's values; the SYNC2 subtype is lowercased
+    bench = Bench(DriverCore(link="tcp"), sh_firmware(subtype="P3DX-SH-LMS500"))
+    ev = bench.connect()
+    assert ev.identity.subtype == "p3dx-sh-lms500" and ev.params.subtype == "p3dx-sh"
 
 
 # ---------------------------------------------------------------------------------------------

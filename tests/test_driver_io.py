@@ -234,25 +234,26 @@ def test_connect_errors_say_why(emu: Emulator, tmp_path: Path) -> None:
 def test_unknown_subtype_is_refused(tmp_path: Path) -> None:
     from p3dx.params import builtin_params
 
-    odd = builtin_params("p3dx-sh").replace(subtype="p3dx-zz")
+    odd = builtin_params("p3dx-sh").replace(subtype="p3at-sh")
     e = Emulator(str(tmp_path / "odd"), [RobotSpec(params=odd)])
     try:
-        with pytest.raises(ConnectError, match="unknown subtype 'p3dx-zz'"):
+        with pytest.raises(ConnectError, match="unknown subtype 'p3at-sh'"):
             Robot.connect(e.tcp, timeout=3.0)
         # a parameter file given by path (YAML or ARIA .p) is used whatever the subtype
         with Robot.connect(e.tcp, params=fixture("params", "p3dx.yaml"), timeout=3.0) as robot:
-            assert robot.identity.subtype == "p3dx-zz"
+            assert robot.identity.subtype == "p3at-sh"
             assert robot.params is not None and robot.params.dist_conv_factor == 0.485
     finally:
         e.stop()
 
 
 def test_wrong_baud_first_over_a_pty(tmp_path: Path) -> None:
-    e = Emulator(str(tmp_path / "fast"), [RobotSpec(default_baud=57600)])
+    e = Emulator(str(tmp_path / "fast"), [RobotSpec(default_baud=19200)])
     try:
         with Robot.connect(e.pty, timeout=6.0, sync_timeout_s=0.3) as robot:
-            assert robot.connected and robot.baud == 57600  # no switch down to 38400
-            assert robot.counters()["no_reply"] >= 2
+            assert robot.connected and robot.counters()["no_reply"] >= 2
+            # found at 19200, then switched up to 38400 like any serial robot
+            assert robot.baud == 38400 and e.firmware.host_baud == 38400
             robot.wait_state()
     finally:
         e.stop()
@@ -339,7 +340,7 @@ def test_mcap_of_a_killed_process_reads_back_all_but_the_last_second(emu: Emulat
     path = tmp_path / "killed.mcap"
     proc = _child(emu.tcp, str(path))
     start = time.time()
-    time.sleep(2.0)
+    time.sleep(1.6)
     killed_at = time.time()
     proc.send_signal(signal.SIGKILL)
     proc.wait(5.0)
