@@ -635,7 +635,6 @@ class DriverCore:
             return False
         self._send(P.Enable(1), t)
         return True
-        return True
 
     def disable_motors(self, now: float | None = None) -> bool:
         t = self._ready(now)
@@ -643,7 +642,6 @@ class DriverCore:
             return False
         self._trans = self._rot = None
         self._send(P.Enable(0), t)
-        return True
         return True
 
     def set_velocity(self, v: float, w: float, now: float | None = None) -> bool:
@@ -741,7 +739,6 @@ class DriverCore:
         if t is None:
             return False
         self._send(P.Sonar(1 if on else 0), t)
-        return True
         return True
 
     def reset_odometry(
@@ -987,7 +984,6 @@ class DriverCore:
         self._script.clear()
         if fresh:
             self._drain()
-        if fresh:
             self._attempts = 0
             self._no_reply = 0
             self._answered = False
