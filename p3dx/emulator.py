@@ -20,7 +20,9 @@ Disconnects: a TCP client that goes away without CLOSE leaves the firmware as it
 serial cable is pulled from a real robot (SIPs keep being produced and are dropped; the watchdog
 stops the motion). The next client finds it open, and ARIA's "robot already open" path (CLOSE,
 then a new handshake) takes over. One client per robot at a time: a second TCP connection to a
-busy robot is closed at once (MobileSim does the same).
+busy robot is closed at once, unless the current client has ended its session with CLOSE or
+has been silent for a watchdog period: then the newcomer replaces it (AriaCoda keeps its socket
+open after CLOSE and may come back on a new one).
 """
 
 from __future__ import annotations
@@ -449,7 +451,7 @@ class World:
         walls: Sequence[Wall] = (),
         params: RobotParams | None = None,
         seed: int = 0,
-        max_step_s: float = 0.05,
+        max_step_s: float = 0.1,
         start_time: float = 0.0,
     ) -> None:
         if isinstance(robots, int):
@@ -558,12 +560,19 @@ class World:
 
     def advance(self, now: float) -> list[bytes]:
         """Per robot, the bytes due by ``now`` (SIPs and delayed bytes); b"" for most."""
+        result = list(self._empty)
+        for i, data in self.advance_due(now):
+            result[i] = data
+        return result
+
+    def advance_due(self, now: float) -> list[tuple[int, bytes]]:
+        """Like `advance`, but only the robots that have bytes: ``[(index, bytes), …]``.
+        With many robots whose SIPs fall at different times this saves scanning N entries."""
         if now > self._now:
             self._now = now
         heap = self._heap
         if not heap or heap[0][0] > now + 1e-9:
-            return list(self._empty)
-        result = list(self._empty)
+            return []
         deadline = self._deadline
         due = []
         while heap and heap[0][0] <= now + 1e-9:
@@ -571,13 +580,16 @@ class World:
             if t == deadline[i]:
                 deadline[i] = math.inf
                 due.append(i)
+        out = []
         for i in due:
             if self._up[i] is None:
-                result[i] = self.firmwares[i].advance(now)
+                data = self.firmwares[i].advance(now)
             else:
-                result[i] = self._run(i, now)
+                data = self._run(i, now)
             self._schedule(i)
-        return result
+            if data:
+                out.append((i, data))
+        return out
 
     def next_deadline(self) -> float:
         """The earliest time at which `advance` has something to give."""
@@ -725,6 +737,7 @@ class Server:
         self._sel = selectors.DefaultSelector()
         self._listeners: list[socket.socket | None] = []
         self._clients: list[socket.socket | None] = [None] * len(world)
+        self._last_rx = [0.0] * len(world)  # when each TCP client last sent something
         self._ptys: list[_Pty | None] = []
         self.endpoints: list[Endpoint] = []
         self._wake_r, self._wake_w = os.pipe()
@@ -805,11 +818,20 @@ class Server:
         except OSError:
             return
         if self._clients[i] is not None:
-            conn.close()  # one client per robot, as MobileSim
-            return
+            # One client per robot. The newcomer takes over if the current client has no
+            # session (it sent CLOSE: AriaCoda keeps its socket open after disconnecting and
+            # may reconnect on a new one) or has been silent for a watchdog period; otherwise
+            # it is turned away.
+            fw = self.world.firmwares[i]
+            idle = self.now() - self._last_rx[i] >= fw.params.watchdog_s
+            if fw.state == "open" and fw.link == "tcp" and not idle:
+                conn.close()
+                return
+            self._drop_client(i)
         conn.setblocking(False)
         conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
         self._clients[i] = conn
+        self._last_rx[i] = self.now()
         self._sel.register(conn, selectors.EVENT_READ, ("tcp", i))
 
     def _drop_client(self, i: int) -> None:
@@ -833,8 +855,9 @@ class Server:
         if not data:
             self._drop_client(i)  # the firmware keeps its state, like a pulled cable
             return
+        self._last_rx[i] = now = self.now()
         self.world.set_link(i, "tcp")
-        out = self.world.feed(i, data, self.now())
+        out = self.world.feed(i, data, now)
         if out:
             self._write(i, out)
 

@@ -80,6 +80,14 @@ _DRIVE_DRAIN_V_PER_M = 0.3 / 1000.0  # motors: 0.3 V a kilometre
 _MIN_BATTERY_V = 10.0
 
 
+_UNITS_PER_RAD = HEADING_UNITS / TWO_PI
+_DECIDEG_PER_RAD = 1800.0 / math.pi
+
+
+def _s16(v: int) -> int:
+    return v if -32768 <= v <= 32767 else (32767 if v > 0 else -32768)
+
+
 def baud_code(baud: int) -> int:
     """HOSTBAUD code of a baud rate (9600 → 0 … 115200 → 4)."""
     try:
@@ -95,21 +103,35 @@ def wrap_angle(a: float) -> float:
 
 @dataclass
 class FirmwareStats:
-    """Counters of what the firmware received and did."""
+    """Counters of what the firmware received and did. ``commands`` counts every frame
+    handled, by command name; ``ignored`` those that had no effect (unknown here, not allowed
+    in the current state, or motion with the motors off)."""
 
     frames: int = 0
-    commands: Counter[str] = field(default_factory=Counter)  # by name, every frame handled
-    ignored: Counter[str] = field(default_factory=Counter)  # commands with no effect here
     sessions: int = 0  # OPENs
     closes: int = 0
     sips: int = 0
     sips_paused: int = 0  # SIPs not sent because of a configured pause
     watchdog_stops: int = 0
     stall_steps: int = 0  # integration steps blocked by a wall
+    # Counted by command class on the hot path; named when asked.
+    _by_class: dict[type, int] = field(default_factory=dict, repr=False)
+    ignored: Counter[str] = field(default_factory=Counter)
+
+    @property
+    def commands(self) -> Counter[str]:
+        return Counter({_command_name(c): n for c, n in self._by_class.items()})
 
     @property
     def ignored_total(self) -> int:
         return sum(self.ignored.values())
+
+
+def _command_name(cls: type) -> str:
+    try:
+        return cls().name  # type: ignore[no-any-return]
+    except TypeError:
+        return cls.__name__.upper()
 
 
 class _Ramp:
@@ -306,7 +328,7 @@ class Firmware:
         velocity_noise_mps: float = 0.0,
         sip_pause: tuple[float, float] | None = None,
         seed: int = 0,
-        max_step_s: float = 0.05,
+        max_step_s: float = 0.1,
         start_time: float = 0.0,
     ) -> None:
         if link not in ("tcp", "serial"):
@@ -349,6 +371,10 @@ class Firmware:
         half = (n_sonar + 1) // 2 if n_sonar > 8 else n_sonar
         self._sonar_arrays = [list(range(0, half)), list(range(half, n_sonar))]
         self._sonar_arrays = [a for a in self._sonar_arrays if a]
+        self._sonar_flags = sum(2 << k for k in range(len(self._sonar_arrays)))  # FLAGS 1-4
+        self._sonar_order = [a + a for a in self._sonar_arrays]
+        self._sonar_next = [0] * len(self._sonar_arrays)
+        self._sonar_max_units = round(self._max_range_m * self._range_units)
 
         self.start_pose = (float(start_pose[0]), float(start_pose[1]), float(start_pose[2]))
         self._plant = _Plant(params.theta if theta is None else theta, params.a_m)
@@ -374,7 +400,7 @@ class Firmware:
         self._noise_ref = (0.0, 0.0)  # wheel path lengths at the last SIP
         self._psi_offset = self._plant.psi  # heading jumps (SIM_SET_POSE) the wheels did not turn
         self._drive_m = 0.0
-        self._battery_t = self._t
+        self._sonar_fired = 0
         self._battery_v = self._battery_v0
         self._digout = 0
         self._phase = 0  # 0, 1, 2: waiting for SYNC n; 3: synced; 4: open
@@ -404,6 +430,7 @@ class Firmware:
         self._next_servo = math.inf
         self._encoder_stream = False
         self._simstat_stream = False
+        self._dirty = True  # targets to recompute before the plant moves
         self._stalled = False  # the last integration step was blocked
         self._stall_seen = False  # some step since the last SIP was blocked
         self._bumped = 0
@@ -428,6 +455,8 @@ class Firmware:
     @property
     def targets(self) -> tuple[float, float]:
         """What the setpoints are moving toward (after watchdog, clamps and loops)."""
+        if self._dirty:
+            self._refresh_targets()
         return self._trans.target, self._rot.target
 
     @property
@@ -490,12 +519,14 @@ class Firmware:
 
     def feed(self, data: bytes, now: float) -> bytes:
         """Bytes from the client at time ``now``; returns the immediate replies."""
-        self._integrate_to(now)
+        if now - self._t > EPS_T or self._dirty:
+            self._integrate_to(now)
         out = bytearray()
-        for cmd in self._decoder.feed(data):
-            self.stats.frames += 1
+        cmds = self._decoder.feed(data)
+        self.stats.frames += len(cmds)
+        for cmd in cmds:
             self._handle(cmd, out)
-        return bytes(out)
+        return bytes(out) if out else b""
 
     @property
     def decoder_stats(self) -> P.DecoderStats:
@@ -503,10 +534,24 @@ class Firmware:
         return self._decoder.stats
 
     def _handle(self, cmd: P.Command, out: bytearray) -> None:
+        cls = type(cmd)
+        counts = self.stats._by_class
+        counts[cls] = counts.get(cls, 0) + 1
+        phase = self._phase
+        if phase == 4:
+            # Open: every command feeds the watchdog.
+            self._last_command = self._t
+            if self._watchdog_tripped:
+                self._watchdog_tripped = False
+                self._dirty = True
+            handler = _HANDLERS.get(cls)
+            if handler is None:
+                self.stats.ignored[cmd.name] += 1
+                return
+            handler(self, cmd, out)
+            return
         n = cmd.number
         name = cmd.name
-        self.stats.commands[name] += 1
-        phase = self._phase
         if phase < 3:
             # Handshake. SYNC packets are the IDs 0, 1, 2 (any argument is ignored).
             if n == phase:
@@ -532,22 +577,12 @@ class Firmware:
                 self._close()
             else:
                 self.stats.ignored[name] += 1
-            return
-        # Open: every command feeds the watchdog.
-        self._last_command = self._t
-        if self._watchdog_tripped:
-            self._watchdog_tripped = False
-            self._refresh_targets()
-        handler = _HANDLERS.get(type(cmd))
-        if handler is None:
-            self.stats.ignored[name] += 1
-            return
-        handler(self, cmd, out)
 
     # --- sessions ------------------------------------------------------------------------
 
     def _open(self) -> None:
         self._phase = 4
+        self._sonar_fired = int((self._t - self._t0) / self._sonar_cycle + 1e-9)
         self.stats.sessions += 1
         self._last_command = self._t
         self._sip_origin = self._t  # SIP k is due at origin + k cycles (no drift)
@@ -555,14 +590,14 @@ class Firmware:
         self._next_sip = self._t + self._sip_cycle
         self._last_sip_t = self._t
         self.sonar_on = True  # ARCOS fires the sonar from OPEN on unless told otherwise
-        self._refresh_targets()
+        self._dirty = True
 
     def _close(self) -> None:
         self.stats.closes += 1
         self._set_motors(False)
         self._reset_session()
         self._phase = 0
-        self._refresh_targets()
+        self._dirty = True
 
     # --- commands ------------------------------------------------------------------------
 
@@ -588,7 +623,7 @@ class Firmware:
         self._trans_mode = self._rot_mode = "vel"
         self._trans.value = self._rot.value = 0.0
         self._estop = False
-        self._refresh_targets()
+        self._dirty = True
 
     def _motion_allowed(self, cmd: P.Command) -> bool:
         if not self.motors_enabled:
@@ -601,13 +636,13 @@ class Firmware:
         if self._motion_allowed(cmd):
             self._vel_cmd = cmd.value / 1000.0
             self._trans_mode = "vel"
-            self._refresh_targets()
+            self._dirty = True
 
     def _cmd_rvel(self, cmd: P.RVel | P.Rotate, out: bytearray) -> None:
         if self._motion_allowed(cmd):
             self._rvel_cmd = math.radians(cmd.value)
             self._rot_mode = "vel"
-            self._refresh_targets()
+            self._dirty = True
 
     def _cmd_vel2(self, cmd: P.Vel2, out: bytearray) -> None:
         if self._motion_allowed(cmd):
@@ -616,18 +651,18 @@ class Firmware:
             self._vel_cmd = 0.5 * (left + right)
             self._rvel_cmd = (right - left) / (2.0 * self._half_axle)
             self._trans_mode = self._rot_mode = "vel"
-            self._refresh_targets()
+            self._dirty = True
 
     def _cmd_stop(self, cmd: P.Command, out: bytearray) -> None:
         self._vel_cmd = self._rvel_cmd = 0.0
         self._trans_mode = self._rot_mode = "vel"
-        self._refresh_targets()
+        self._dirty = True
 
     def _cmd_estop(self, cmd: P.Command, out: bytearray) -> None:
         self._vel_cmd = self._rvel_cmd = 0.0
         self._trans_mode = self._rot_mode = "vel"
         self._estop = True
-        self._refresh_targets()
+        self._dirty = True
 
     def _cmd_move(self, cmd: P.Move, out: bytearray) -> None:
         if self._motion_allowed(cmd):
@@ -658,11 +693,11 @@ class Firmware:
 
     def _cmd_setv(self, cmd: P.SetV, out: bytearray) -> None:
         self.trans_vel_max = min(abs(cmd.value) / 1000.0, self.params.trans_vel_top_mps)
-        self._refresh_targets()
+        self._dirty = True
 
     def _cmd_setrv(self, cmd: P.SetRV, out: bytearray) -> None:
         self.rot_vel_max = min(math.radians(abs(cmd.value)), self.params.rot_vel_top_radps)
-        self._refresh_targets()
+        self._dirty = True
 
     def _cmd_seta(self, cmd: P.SetA, out: bytearray) -> None:
         if cmd.value == 0:
@@ -673,7 +708,7 @@ class Firmware:
             self._trans.accel = v
         else:
             self._trans_decel = v
-        self._refresh_targets()
+        self._dirty = True
 
     def _cmd_setra(self, cmd: P.SetRA, out: bytearray) -> None:
         if cmd.value == 0:
@@ -684,12 +719,14 @@ class Firmware:
             self._rot.accel = v
         else:
             self._rot_decel = v
-        self._refresh_targets()
+        self._dirty = True
 
     def _cmd_seto(self, cmd: P.Command, out: bytearray) -> None:
         self._odom_origin = self._wheel_axle()
 
     def _cmd_sonar(self, cmd: P.Sonar, out: bytearray) -> None:
+        if cmd.value and not self.sonar_on:
+            self._sonar_fired = int((self._t - self._t0) / self._sonar_cycle + 1e-9)
         self.sonar_on = cmd.value != 0
 
     def _cmd_config(self, cmd: P.Command, out: bytearray) -> None:
@@ -726,7 +763,7 @@ class Firmware:
         self._vel_cmd = self._rvel_cmd = 0.0
         self._trans_mode = self._rot_mode = "vel"
         self._trans.value = self._rot.value = 0.0
-        self._refresh_targets()
+        self._dirty = True
 
     def _cmd_sim_stat(self, cmd: P.SimStatRequest, out: bytearray) -> None:
         self._simstat_stream = cmd.value == 2
@@ -736,7 +773,10 @@ class Firmware:
     # --- targets and loops ---------------------------------------------------------------
 
     def _refresh_targets(self) -> None:
-        """Recompute what the shaped setpoints move toward."""
+        """Recompute what the shaped setpoints move toward. Commands only mark the targets
+        dirty; this runs once before the plant moves on (several commands often arrive in one
+        chunk)."""
+        self._dirty = False
         tr, rr = self._trans, self._rot
         if self._phase != 4 or not self.motors_enabled or self._watchdog_tripped:
             tt = rt = 0.0
@@ -759,7 +799,7 @@ class Firmware:
 
     def _servo_update(self) -> None:
         self._next_servo = math.inf
-        self._refresh_targets()
+        self._dirty = True
 
     # The position loops: a velocity that can still stop within the remaining error at the
     # working deceleration (with margin for the plant's lag), and a linear approach near zero.
@@ -781,28 +821,39 @@ class Firmware:
     # --- integration ---------------------------------------------------------------------
 
     def _integrate_to(self, t_end: float) -> None:
+        if self._dirty:
+            self._refresh_targets()
         t = self._t
-        if t_end <= t:
+        if t_end - t <= EPS_T:
+            if t_end > t:
+                self._t = t_end
             return
         plant, tr, rr = self._plant, self._trans, self._rot
         max_step = self.max_step_s
         walls = self.walls
+        slip = self.slip
+        dx, dy = self._delta_xy
+        drift = bool(slip or dx or dy)
+        armed = self._phase == 4 and not self._watchdog_tripped
+        t_wd = self._last_command + self.params.watchdog_s if armed else math.inf
         while t_end - t > EPS_T:
-            if self._phase == 4 and not self._watchdog_tripped:
-                t_wd = self._last_command + self.params.watchdog_s
-                if t_wd - t <= EPS_T:
-                    self._t = t
-                    self._watchdog_tripped = True
-                    self.stats.watchdog_stops += 1
-                    self._refresh_targets()
-                    continue
-            else:
+            if t_wd - t <= EPS_T:
+                self._t = t
+                self._watchdog_tripped = True
+                self.stats.watchdog_stops += 1
+                self._refresh_targets()
                 t_wd = math.inf
             if self._next_servo - t <= EPS_T:
                 self._t = t
                 self._next_servo = t + SERVO_PERIOD_S
                 self._refresh_targets()
-            h = min(t_end - t, max_step, t_wd - t, self._next_servo - t)
+            h = t_end - t
+            if max_step < h:
+                h = max_step
+            if t_wd - t < h:
+                h = t_wd - t
+            if self._next_servo - t < h:
+                h = self._next_servo - t
             su, hu, cu = tr.plan()
             sw, hw, cw = rr.plan()
             if hu < h:
@@ -813,14 +864,14 @@ class Firmware:
                 before = (plant.x, plant.y, plant.psi, plant.d, self._slip_x, self._slip_y)
             x0, y0 = plant.x, plant.y
             plant.step(h, tr.value, su, rr.value, sw)
-            tr.value = cu if h >= hu - EPS_T else tr.value + su * h
-            rr.value = cw if h >= hw - EPS_T else rr.value + sw * h
-            if self.slip:
-                self._slip_x -= self.slip * (plant.x - x0)
-                self._slip_y -= self.slip * (plant.y - y0)
-            if self._delta_xy[0] or self._delta_xy[1]:
-                self._slip_x += self._delta_xy[0] * h
-                self._slip_y += self._delta_xy[1] * h
+            if su:
+                tr.value = cu if h >= hu - EPS_T else tr.value + su * h
+            if sw:
+                rr.value = cw if h >= hw - EPS_T else rr.value + sw * h
+            if drift:
+                # Slip and eq. (1)'s dx, dy move the truth, not the wheels.
+                self._slip_x += dx * h - slip * (plant.x - x0)
+                self._slip_y += dy * h - slip * (plant.y - y0)
             if walls:
                 self._collide(before)
             t += h
@@ -867,7 +918,7 @@ class Firmware:
         """The SIPs (and streamed ENCODER/SIMSTAT packets) due by ``now``."""
         if self._next_sip > now + EPS_T:
             return b""
-        out = bytearray()
+        out = b""
         while self._next_sip <= now + EPS_T:
             t_sip = self._next_sip
             self._integrate_to(t_sip)
@@ -885,7 +936,7 @@ class Firmware:
                 out += self._encoder_packet().encode()
             if self._simstat_stream:
                 out += self._simstat().encode()
-        return bytes(out)
+        return out
 
     def _update_slow_state(self, t: float) -> list[tuple[int, int]]:
         """Battery, odometry noise and sonar firing up to ``t``; returns the sonar readings."""
@@ -894,17 +945,16 @@ class Firmware:
         turned = plant.psi - self._psi_offset
         left = plant.d - half * turned
         right = plant.d + half * turned
-        dl, dr = left - self._noise_ref[0], right - self._noise_ref[1]
+        ref_l, ref_r = self._noise_ref
+        dl, dr = left - ref_l, right - ref_r
         self._noise_ref = (left, right)
         self._enc_left += dl
         self._enc_right += dr
         travelled = 0.5 * (abs(dl) + abs(dr))
         self._drive_m += travelled
-        self._battery_v = max(
-            _MIN_BATTERY_V,
-            self._battery_v0 - _IDLE_DRAIN_V_PER_S * (t - self._t0)
-            - _DRIVE_DRAIN_V_PER_M * self._drive_m,
-        )
+        v = (self._battery_v0 - _IDLE_DRAIN_V_PER_S * (t - self._t0)
+             - _DRIVE_DRAIN_V_PER_M * self._drive_m)
+        self._battery_v = v if v > _MIN_BATTERY_V else _MIN_BATTERY_V
         if self.odom_noise and travelled:
             el = self._rng.gauss(0.0, self.odom_noise * abs(dl))
             er = self._rng.gauss(0.0, self.odom_noise * abs(dr))
@@ -913,28 +963,26 @@ class Firmware:
             here = self._wheel_axle()
             self._odom_origin = _compose(_compose(_compose(here, _inverse(step)),
                                                   _inverse(here)), self._odom_origin)
-        readings: list[tuple[int, int]] = []
-        if self.sonar_on and self._sonar_arrays:
-            cyc = self._sonar_cycle
-            fires = int((t - self._t0) / cyc + 1e-9) - int((self._last_sip_t - self._t0) / cyc
-                                                           + 1e-9)
-            if fires > 0:
-                readings = self._fire_sonar(fires)
         self._last_sip_t = t
-        return readings
+        # One sonar per array every sonar cycle (counted from power-on).
+        fired = int((t - self._t0) / self._sonar_cycle + 1e-9)
+        fires = fired - self._sonar_fired
+        self._sonar_fired = fired
+        if fires > 0 and self.sonar_on and self._sonar_arrays:
+            return self._fire_sonar(fires)
+        return []
 
     def _fire_sonar(self, fires: int) -> list[tuple[int, int]]:
-        if not hasattr(self, "_sonar_next"):
-            self._sonar_next = [0] * len(self._sonar_arrays)
         numbers: list[int] = []
         for k, array in enumerate(self._sonar_arrays):
             nxt = self._sonar_next[k]
-            for _ in range(min(fires, len(array))):
-                numbers.append(array[nxt])
-                nxt = (nxt + 1) % len(array)
-            self._sonar_next[k] = nxt
-        max_units = round(self._max_range_m * self._range_units)
+            m = len(array)
+            take = fires if fires < m else m
+            # the array's firing order, twice, so that a slice never wraps
+            numbers += self._sonar_order[k][nxt:nxt + take]
+            self._sonar_next[k] = (nxt + take) % m
         if not self.walls:
+            max_units = self._sonar_max_units
             return [(n, max_units) for n in numbers]
         x, y, th = self.true_pose()
         c, s = math.cos(th), math.sin(th)
@@ -943,16 +991,18 @@ class Firmware:
         for n in numbers:
             sx, sy, sth = poses[n]
             r = beam_range(x + c * sx - s * sy, y + s * sx + c * sy, th + sth, self.walls)
-            out.append((n, max_units if r > self._max_range_m else round(r * self._range_units)))
+            out.append((n, self._sonar_max_units if r > self._max_range_m
+                        else round(r * self._range_units)))
         return out
 
     def _sip(self, t: float) -> P.Sip:
         sonar = self._update_slow_state(t)
         plant = self._plant
         ox, oy, oth = self._odometry()
-        xpos = round(ox * self._dist_units) % 32768
-        ypos = round(oy * self._dist_units) % 32768
-        thpos = round(oth / TWO_PI * HEADING_UNITS) % HEADING_UNITS
+        du = self._dist_units
+        xpos = round(ox * du) % 32768
+        ypos = round(oy * du) % 32768
+        thpos = round(oth * _UNITS_PER_RAD) % HEADING_UNITS
         half = self._half_axle
         u, w = plant.u, plant.w
         lv, rv = u - w * half, u + w * half
@@ -960,21 +1010,21 @@ class Firmware:
             lv += self._rng.gauss(0.0, self.velocity_noise_mps)
             rv += self._rng.gauss(0.0, self.velocity_noise_mps)
             w = (rv - lv) / (2.0 * half)
-        l_vel = max(-32768, min(32767, round(lv * self._vel_units)))
-        r_vel = max(-32768, min(32767, round(rv * self._vel_units)))
-        rotvel = max(-32768, min(32767, round(math.degrees(w) * 10.0)))
-        moving = l_vel != 0 or r_vel != 0 or self._trans.value != 0.0 or self._rot.value != 0.0
+        vu = self._vel_units
+        l_vel, r_vel = _s16(round(lv * vu)), _s16(round(rv * vu))
+        rotvel = _s16(round(w * _DECIDEG_PER_RAD))
+        moving = l_vel or r_vel or self._trans.value or self._rot.value
         # MobileSim and ARCOS set both motor stall bits when the robot is blocked.
         stall = 0x101 if (self._stall_seen or self._stalled) else 0
-        stall |= self._bumped
-        self._bumped = 0
+        if self._bumped:
+            stall |= self._bumped
+            self._bumped = 0
         self._stall_seen = False
         flags = 1 if self.motors_enabled else 0
         if self.sonar_on:
-            for k in range(len(self._sonar_arrays)):
-                flags |= 2 << k
+            flags |= self._sonar_flags
         if self._rot_mode == "head":
-            control = round(self._head_goal / TWO_PI * HEADING_UNITS) % HEADING_UNITS
+            control = round(self._head_goal * _UNITS_PER_RAD) % HEADING_UNITS
         else:
             control = thpos
         decivolts = round(self._battery_v * 10.0)

@@ -366,17 +366,28 @@ def test_aria_over_tcp_connects_drives_and_reconnects(server: Server) -> None:
         tr.close()
 
 
-def test_one_tcp_client_per_robot(server: Server) -> None:
+def test_one_tcp_client_per_robot_and_a_closed_session_gives_way(server: Server) -> None:
     host, port = server.endpoints[0].tcp  # type: ignore[misc]
     first = TcpTransport(host, port)
-    second = TcpTransport(host, port)
+    aria = AriaClient(first)
+    aria.connect()
+    second = TcpTransport(host, port)  # turned away: the first client's session is open
     try:
         with pytest.raises(ConnectionError):
             second.write(P.Sync(0).encode())
             for _ in range(20):
                 second.read(0.1)
-        first.write(P.Sync(0).encode())
-        assert first.read(1.0) == P.Sync(0).encode()
+        aria.run(0.3)
+        assert not aria.lost and aria.sips
+        aria.disconnect(close_wait=0.0)  # CLOSE, socket kept open (AriaCoda)
+        third = TcpTransport(host, port)  # takes over from the closed session
+        again = AriaClient(third)
+        again.connect()
+        assert server.world.robot(0).stats.sessions == 2
+        with pytest.raises(ConnectionError):
+            for _ in range(20):
+                first.read(0.1)
+        third.close()
     finally:
         first.close()
         second.close()
@@ -501,3 +512,24 @@ def test_cli_reports_bad_world_files(tmp_path: Path) -> None:
     assert proc.returncode == 2
     assert "drop_p" in proc.stderr and str(bad) in proc.stderr
     assert "Traceback" not in proc.stderr
+
+
+def test_advance_due_lists_only_robots_with_bytes() -> None:
+    world = World(4)
+    open_robot(world, 1, 0.0)
+    open_robot(world, 3, 0.05)
+    got = []
+    while (t := world.next_deadline()) <= 0.5:
+        got += [(round(t, 3), i) for i, _ in world.advance_due(t)]
+    assert got == [(0.1, 1), (0.15, 3), (0.2, 1), (0.25, 3), (0.3, 1), (0.35, 3), (0.4, 1),
+                   (0.45, 3), (0.5, 1)]
+
+
+def test_bench_scenario_runs_and_its_integration_step_costs_nothing_visible() -> None:
+    from p3dx.tools.bench_emulator import _drive
+
+    wall, cpu, poses, nbytes = _drive(2, 3.0)
+    _, _, fine, _ = _drive(2, 3.0, max_step_s=0.002)
+    assert nbytes > 2 * 30 * 40 and wall > 0 and cpu > 0
+    assert poses[0][0] > 0.3 and poses[1] != poses[0]
+    assert max(math.dist(a[:2], b[:2]) for a, b in zip(poses, fine, strict=True)) < 1e-6
