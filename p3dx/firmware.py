@@ -29,13 +29,16 @@ odometry a SIP reports and the "truth" are both of the axle centre. Odometry sta
 slip moves the truth but not the wheels, noise perturbs what the encoders count.
 
 Integration. The plant is integrated lazily, only when the firmware needs a state (a SIP, a
-command, a true-pose query), by classical RK4 in steps of at most ``max_step_s``, and every step
-is cut at the corners of the shaped setpoints (start and end of a ramp, zero crossing), at the
-watchdog expiry and at the 10 ms servo ticks of the position loops. Within a step the inputs
-are linear in time, which RK4 integrates to its full order. The step function is the arithmetic
-of :func:`p3dx.control.model.step` written for one robot in plain floats: numpy costs about
-140 µs per call on small arrays, which caps a batched world of 3 robots well below the 300× real
-time the benchmark asks for; tests check that both agree.
+command, a true-pose query), by classical RK4 in steps of at most ``max_step_s`` (0.1 s), and
+every step is cut at the corners of the shaped setpoints (start and end of a ramp, zero
+crossing), at the watchdog expiry and at the 10 ms servo ticks of the position loops. Within a
+step the inputs are linear in time, which RK4 integrates to its full order: 60 s of driving
+with a new command every cycle stays within 0.002 mm of a 1 ms integration (``p3dx bench
+emulator``). The step function is the arithmetic of :func:`p3dx.control.model.step` written for
+one robot in plain floats (tests check that both agree): a numpy step costs about 140 µs even
+for 3 robots, so a world batched into one (N, 5) array stepped every 10 ms could not run 3
+robots faster than about 70× real time, and the cuts at each robot's own corners could not be
+shared.
 """
 
 from __future__ import annotations

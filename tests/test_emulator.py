@@ -533,3 +533,39 @@ def test_bench_scenario_runs_and_its_integration_step_costs_nothing_visible() ->
     assert nbytes > 2 * 30 * 40 and wall > 0 and cpu > 0
     assert poses[0][0] > 0.3 and poses[1] != poses[0]
     assert max(math.dist(a[:2], b[:2]) for a, b in zip(poses, fine, strict=True)) < 1e-6
+
+
+def test_the_project_driver_core_finds_the_baud_and_drives_in_lockstep() -> None:
+    # The driver core (p3dx.driver) against a serial robot left at 19200: silence at 9600,
+    # the CLOSE sweep, the hunt, HOSTBAUD to 38400, then driving: all through garbled bytes
+    # wherever the two ends disagree.
+    from p3dx.driver import DriverCore
+
+    world = World([RobotSpec(link="serial", default_baud=19200)])
+    core = DriverCore(link="serial", baud=9600)
+    world.set_client_baud(0, core.baud)
+    t = 0.0
+    core.start(t)
+    driving_since = None
+    while t < 8.0:
+        while out := core.poll(t):
+            world.set_client_baud(0, core.baud)  # the shell applies the baud, then writes
+            core.feed(world.feed(0, out, t), t)
+        world.set_client_baud(0, core.baud)
+        t = max(t, min(world.next_deadline(), core.next_deadline()))
+        for data in world.advance(t):
+            if data:
+                core.feed(data, t)
+        if core.connected and driving_since is None:
+            driving_since = t
+            core.enable_motors(t)
+        if driving_since is not None:
+            core.set_velocity(0.3, math.radians(20), t)
+    assert driving_since is not None and 2.0 < driving_since < 5.0
+    assert core.baud == 38400 and world.robot(0).host_baud == 38400
+    x, y, yaw = world.robot(0).odometry()
+    assert core.state is not None
+    assert core.state.pose == pytest.approx((x, y, yaw), abs=0.01)
+    assert x > 0.5 and yaw > math.radians(40)
+    up, _ = world.pipes(0)
+    assert up is not None and up.garbled > 0
