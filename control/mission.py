@@ -23,6 +23,7 @@ from numpy.typing import NDArray
 from . import formation as F
 from . import trajectory as T
 from .dynamic import dynamic_control, saturate
+from .latency import LatencyEstimator
 from .posture import PostureController
 
 FloatArray = NDArray[np.float64]
@@ -62,6 +63,17 @@ class ControllerConfig:
     kw: float = 0.8
     #: alpha_d follows the reference heading (steadier) or the measured leader heading (paper)
     heading_source: Literal["reference", "leader"] = "reference"
+    #: command limits of the mission, below the robot's own (its config's maxima apply too)
+    v_max_mps: float = 0.75
+    w_max_dps: float = 100.0
+    #: the offset point's speed toward its place is bounded by this (transients)
+    point_speed_max_mps: float = 0.6
+    #: estimate the command latency online and control past it (control/latency.py)
+    latency_compensation: bool = True
+    #: the formation turns with the reference heading averaged over +-this (s): where the
+    #: curvature jumps (the eight's crossing) the followers' places then move without a
+    #: velocity step they could not follow; on arcs and lines the average is the heading itself
+    heading_smoothing_s: float = 0.5
 
 
 @dataclass(frozen=True)
@@ -137,7 +149,7 @@ class _Fields:
     def has(self, key: str) -> bool:
         return key in self.data
 
-    def raw(self, key: str, default: Any = ..., ) -> Any:
+    def raw(self, key: str, default: Any = ...) -> Any:
         self.used.add(key)
         if key not in self.data:
             if default is ...:
@@ -169,6 +181,12 @@ class _Fields:
             self.fail(key, f"expected a string, got {value!r}")
         if choices is not None and value not in choices:
             self.fail(key, f"expected one of {', '.join(choices)}, got {value!r}")
+        return value
+
+    def flag(self, key: str, default: bool) -> bool:
+        value = self.raw(key, default)
+        if not isinstance(value, bool):
+            self.fail(key, f"expected true or false, got {value!r}")
         return value
 
     def sub(self, key: str, default: Any = ...) -> _Fields:
@@ -375,6 +393,11 @@ def parse_mission(data: Any, source: str = "<mission>") -> Mission:
         kw=gains.number("kw", 0.8, positive=True, hi=1.0),
         heading_source=ctrl.text("heading_source", "reference",  # type: ignore[arg-type]
                                  choices=("reference", "leader")),
+        v_max_mps=ctrl.number("v_max_mps", 0.75, positive=True),
+        w_max_dps=ctrl.number("w_max_dps", 100.0, positive=True),
+        point_speed_max_mps=ctrl.number("point_speed_max_mps", 0.6, positive=True),
+        latency_compensation=ctrl.flag("latency_compensation", True),
+        heading_smoothing_s=ctrl.number("heading_smoothing_s", 0.5, lo=0, hi=10),
     )
     gains.done()
     ctrl.done()
@@ -437,26 +460,50 @@ class MissionController:
     each follower's row uses only its own state, the leader's and its desired shape).
 
     ``theta`` ``(N, 6)`` and ``a`` ``(N,)`` are the controller's model of each robot;
-    ``v_max``, ``w_max`` the command limits (from the robot's config).
+    ``v_max``, ``w_max`` the command limits (from the robot's config); ``accel`` ``(N, 2)``
+    the firmware's translational and rotational acceleration limits (m/s², rad/s²), None for
+    none. The firmware ramps its setpoints at those limits, so a command it cannot reach in
+    one sample only arrives later, while eq. (23) assumes it acts at once: the step limits
+    each command's change per sample to what the ramp allows, which keeps the controller's
+    picture of the robot true (without it the metre-scale initial errors drive a limit cycle).
     """
 
     def __init__(self, mission: Mission, theta: FloatArray, a: FloatArray,
-                 v_max: FloatArray, w_max: FloatArray) -> None:
+                 v_max: FloatArray, w_max: FloatArray,
+                 accel: FloatArray | None = None) -> None:
         self.m = mission
         self.theta = np.asarray(theta, float)
         self.a = np.asarray(a, float)
-        self.v_max = np.asarray(v_max, float)
-        self.w_max = np.asarray(w_max, float)
         c = mission.controller
+        self.v_max = np.minimum(np.asarray(v_max, float), c.v_max_mps)
+        self.w_max = np.minimum(np.asarray(w_max, float), math.radians(c.w_max_dps))
         self.kx, self.ky, self.ku, self.kw = c.kx, c.ky, c.ku, c.kw
         self.law = c.law
         self._posture: PostureController | None = None
         self._posture_goal: tuple[float, float, float] | None = None
         self._goals = self._hold_goals()
+        n = len(self.a)
+        self.accel = None if accel is None else np.broadcast_to(np.asarray(accel, float), (n, 2))
+        self._last = np.zeros((n, 2))
+        # The paper law is the paper's, as printed: no latency compensation.
+        self.latency = (LatencyEstimator(self.theta, self.a, mission.t0_s)
+                        if c.latency_compensation and c.law == "feedforward" else None)
+        self.delay = 0
+        self.eta_max = c.point_speed_max_mps
+        self._window = np.linspace(-1.0, 1.0, 11)
+
+    def formation_heading(self, t: float) -> float:
+        """The reference heading averaged over t +- heading_smoothing_s (the reference is known
+        ahead, so the average has no lag: on a line or an arc it is the heading itself)."""
+        h = self.m.controller.heading_smoothing_s
+        if h <= 0:
+            return float(self.m.reference.sample(t).psi)
+        psi = np.unwrap(np.asarray(self.m.reference.sample(t + self._window * h).psi))
+        return float(math.remainder(float(np.mean(psi)), 2 * math.pi))
 
     def desired(self, t: float, leader_psi: float | None = None) -> FloatArray:
         ref = self.m.reference.sample(t)
-        heading = ref.psi
+        heading = self.formation_heading(t)
         if self.m.controller.heading_source == "leader" and leader_psi is not None:
             heading = leader_psi
         return F.desired_formation((ref.x, ref.y), heading, self.m.shape_at(t))
@@ -482,15 +529,29 @@ class MissionController:
 
     def step(self, k: int, states: FloatArray) -> StepResult:
         """``states`` ``(N, 5)``: measured offset-point (x, y, psi, u, w) at sample k."""
-        s = np.asarray(states, float)
+        measured = np.asarray(states, float)
         t0 = self.m.t0_s
-        t = k * t0
-        zd = self.desired(t, s[0, 2])
+        zd_now = self.desired(k * t0, measured[0, 2])
+        # Past a command latency, control the state the robots will be in when it arrives.
+        half = 0
+        if self.latency is not None:
+            self.latency.observe(measured)
+            half = int(self.latency.half_delay.max())
+        s = self.latency.predict(measured, half) if half else measured
+        delay = half / 2
+        t = (k + delay) * t0
+        zd = self.desired(t, s[0, 2]) if half else zd_now
         zd_next = self.desired(t + t0, s[0, 2])
         eta = F.formation_control(s[:, :2], zd, zd_next, t0, self.kx, self.ky, law=self.law)
+        # Bound the offset point's speed (a metre of error over T0 asks for 10 m/s): the
+        # point then heads for its place at a speed the robot has, and the velocity map gives
+        # body velocities in proportion.
+        speed = np.hypot(eta[:, 0], eta[:, 1])
+        eta *= np.minimum(1.0, self.eta_max / np.maximum(speed, 1e-12))[:, None]
         ud, wd = F.velocity_map(eta, s[:, 2], self.a)
         mode = "track"
-        goal = self._goals[k + 1] if k + 1 < len(self._goals) else self._goals[-1]
+        ahead = k + 1 + math.ceil(delay)
+        goal = self._goals[min(ahead, len(self._goals) - 1)]
         if goal is not None:
             if self._posture is None or self._posture_goal != goal:
                 self._posture = PostureController(goal, self.a[0], v_max=0.3,
@@ -502,11 +563,23 @@ class MissionController:
         else:
             self._posture = None
             self._posture_goal = None
-        uc, wc = dynamic_control(s, ud, wd, self.theta, t0, self.ku, self.kw, law=self.law)
+        du = dw = 0.0
+        if self.latency is not None:
+            du, dw = self.latency.disturbance[:, 0], self.latency.disturbance[:, 1]
+        uc, wc = dynamic_control(s, ud, wd, self.theta, t0, self.ku, self.kw, du, dw,
+                                 law=self.law)
         # Scale both together: the offset point keeps its direction of motion.
         uc, wc = saturate(uc, wc, self.v_max, self.w_max, mode="scale")
-        return StepResult(np.asarray(uc), np.asarray(wc), F.phi_inv(zd), zd, F.phi(s[:, :2]),
-                          mode)
+        if self.accel is not None:
+            reach = self.accel * t0
+            uc = np.clip(uc, self._last[:, 0] - reach[:, 0], self._last[:, 0] + reach[:, 0])
+            wc = np.clip(wc, self._last[:, 1] - reach[:, 1], self._last[:, 1] + reach[:, 1])
+        self._last = np.stack([uc, wc], axis=-1)
+        if self.latency:
+            self.latency.sent(uc, wc)
+        self.delay = delay
+        return StepResult(np.asarray(uc), np.asarray(wc), F.phi_inv(zd_now), zd_now,
+                          F.phi(measured[:, :2]), mode)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -595,11 +668,11 @@ def mission_metrics(mission: Mission, rec: RunRecord, names: Sequence[str]) -> d
         if holds:
             # Error at the end of each stop, once the robots have settled.
             r["hold_max_mm"] = float(max(norm[b - 1, i] for _, b in holds) * 1000)
-            if i == 0:
-                r["final_heading_error_deg"] = float(max(
-                    abs(math.degrees(math.remainder(rec.psi[b - 1, 0] - rec.ref_psi[b - 1],
-                                                    2 * math.pi)))
-                    for _, b in holds))
+            last = holds[-1][1] - 1
+            if i == 0 and last == len(rec.t) - 1:
+                # The fixed point the mission ends at: the leader's heading there.
+                r["final_heading_error_deg"] = abs(math.degrees(math.remainder(
+                    float(rec.psi[last, 0] - rec.ref_psi[last]), 2 * math.pi)))
         r["t_converge_s"] = converge(i)
         per_robot[name] = r
 

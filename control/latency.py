@@ -1,0 +1,111 @@
+"""Command latency: estimate it from the robots' responses and predict past it.
+
+Eq. (23) and the formation law assume that a command computed from the state at sample k acts
+from sample k on. A link that delays commands (a slow radio, a loaded computer, a USB adapter
+with a long latency timer) breaks that assumption, and at the gains that track well the
+formation then falls into a limit cycle of the headings. The cure is the classic one (a Smith
+predictor): know the delay, and compute the command for the state the robot will be in when
+the command arrives.
+
+The delay is not configured but measured, in half samples (0, T0/2, T0, …). After every sample
+the estimator asks, for each candidate delay, how well the model of eq. (1) predicts the
+velocities just measured from the previous measurement and the commands that were acting if
+the delay were that; the squared misses are averaged with a forgetting factor and the best
+candidate wins. While the commands do not change, all candidates predict alike and the estimate
+stays where it was. The delay is the whole loop's: time from a SIP's measurement to the moment
+its command acts (SIP transport + computing + command transport).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import NDArray
+
+from . import model as M
+
+FloatArray = NDArray[np.float64]
+
+
+class LatencyEstimator:
+    """Per-robot loop delay in half samples, and the state predicted past it.
+
+    ``theta`` ``(N, 6)``, ``a`` ``(N,)``: the controller's model; ``t0``: the sample time;
+    ``max_delay``: the longest delay considered, in samples. Each sample: :meth:`observe` the
+    new measured state, :meth:`predict` the state at the time the next command will act, then
+    tell :meth:`sent` the command issued.
+    """
+
+    def __init__(self, theta: FloatArray, a: FloatArray, t0: float, *, max_delay: float = 2.0,
+                 forget: float = 0.95, disturbance_gain: float = 0.2) -> None:
+        self.theta = np.asarray(theta, float)
+        self.a = np.asarray(a, float)
+        self.t0 = float(t0)
+        self.max_half = int(round(2 * max_delay))
+        self.forget = float(forget)
+        n = len(self.a)
+        self.score = np.zeros((n, self.max_half + 1))
+        self.half_delay = np.zeros(n, dtype=int)
+        #: model-error estimate (du, dw) of eq. (1), m/s² and rad/s²: what the measured
+        #: accelerations show beyond the model's (a robot heavier than its theta says…)
+        self.disturbance = np.zeros((n, 2))
+        self.disturbance_gain = float(disturbance_gain)
+        # commands by sample index, newest last; index -1 - j is the command of sample k-1-j
+        self._sent: list[FloatArray] = [np.zeros((n, 2))] * (self.max_half // 2 + 2)
+        self._previous: FloatArray | None = None
+
+    @property
+    def delay(self) -> FloatArray:
+        """The estimated delay of each robot, in samples."""
+        return self.half_delay / 2.0
+
+    def _acting(self, half_from_now: int, h: int) -> FloatArray:
+        """The command acting ``half_from_now`` half samples after the latest sample, if the
+        delay is ``h`` half samples (negative: in the interval before the latest sample)."""
+        # The command acting at t_k + m*T0/2 was sent at sample floor(k + (m - h)/2); the
+        # newest entry is that of sample k - 1.
+        return self._sent[len(self._sent) + (half_from_now - h) // 2]
+
+    def observe(self, state: FloatArray) -> FloatArray:
+        """Score the candidate delays against the newly measured ``state`` ``(N, 5)``."""
+        s = np.asarray(state, float)
+        if self._previous is not None:
+            # From the previous sample (half-steps -2 and -1 before now) with each candidate's
+            # commands, all candidates in one call.
+            half = self.t0 / 2
+            cand = range(self.max_half + 1)
+            x = np.broadcast_to(self._previous, (len(cand),) + self._previous.shape)
+            delta = self._delta()
+            for m in (-2, -1):
+                cmds = np.stack([self._acting(m, h) for h in cand])
+                x = M.step(x, cmds, self.theta, self.a, half, delta, max_substep=half)
+            miss = (x[..., 3] - s[:, 3]) ** 2 + (self.a * (x[..., 4] - s[:, 4])) ** 2
+            self.score = self.forget * self.score + miss.T
+            # Prefer the shorter delay unless a longer one explains the data clearly better.
+            self.half_delay = np.argmin(self.score * (1.0 + 0.05 * np.arange(len(cand))), axis=1)
+            # What the best candidate still misses is model error: integrate it (an observer).
+            best = x[self.half_delay, np.arange(len(self.a))]
+            surprise = (s[:, 3:5] - best[:, 3:5]) / self.t0
+            self.disturbance += self.disturbance_gain * surprise
+        self._previous = s
+        return self.delay
+
+    def predict(self, state: FloatArray, half_delay: int) -> FloatArray:
+        """``state`` advanced ``half_delay`` half samples by the commands on their way."""
+        s = np.asarray(state, float)
+        half = self.t0 / 2
+        delta = self._delta()
+        for m in range(half_delay):
+            s = M.step(s, self._acting(m, half_delay), self.theta, self.a, half, delta,
+                       max_substep=half)
+        return s
+
+    def _delta(self) -> FloatArray:
+        """The disturbance as eq. (1)'s delta (dx, dy, du, dw)."""
+        d = np.zeros((len(self.a), 4))
+        d[:, 2:] = self.disturbance
+        return d
+
+    def sent(self, uc: FloatArray, wc: FloatArray) -> None:
+        """The command issued at this sample."""
+        self._sent = self._sent[1:] + [np.stack([np.asarray(uc, float),
+                                                 np.asarray(wc, float)], axis=-1)]

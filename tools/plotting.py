@@ -1,0 +1,69 @@
+"""Figures of a mission run, as the paper draws them: trajectories with the formation at
+intervals, formation errors over time, linear and angular velocities per robot."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+from p3dx.control.mission import Mission, RunRecord
+
+COLORS = ("tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple", "tab:brown")
+
+
+def plot_run(mission: Mission | None, rec: RunRecord, names: Sequence[str],
+             path: str | Path, *, snapshots: int = 8) -> None:
+    """Write a PNG of the run to ``path``. ``mission`` adds the reference (None: not drawn)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig = plt.figure(figsize=(13, 8.5), constrained_layout=True)
+    grid = fig.add_gridspec(3, 2, width_ratios=(1.25, 1))
+    ax_xy = fig.add_subplot(grid[:, 0])
+    ax_err = fig.add_subplot(grid[0, 1])
+    ax_u = fig.add_subplot(grid[1, 1], sharex=ax_err)
+    ax_w = fig.add_subplot(grid[2, 1], sharex=ax_err)
+
+    t = rec.t
+    if mission is not None:
+        ref = mission.reference.sample(t)
+        ax_xy.plot(ref.x, ref.y, color="0.6", lw=1.0, ls="--", label="reference")
+    for i, name in enumerate(names):
+        c = COLORS[i % len(COLORS)]
+        ax_xy.plot(rec.xy[:, i, 0], rec.xy[:, i, 1], color=c, lw=1.2, label=name)
+        ax_xy.plot(*rec.xy[0, i], "o", color=c, ms=4)
+    # The formation at intervals: actual polygon (solid) and desired places (dashed grey).
+    for k in np.linspace(0, len(t) - 1, snapshots).astype(int):
+        pts = rec.xy[k]
+        ax_xy.plot(*np.vstack([pts, pts[:1]]).T, color="k", lw=0.6, alpha=0.6)
+        des = rec.xi_d[k]
+        ax_xy.plot(*np.vstack([des, des[:1]]).T, color="0.5", lw=0.6, ls=":")
+    ax_xy.set_aspect("equal", adjustable="datalim")
+    ax_xy.set_xlabel("x (m)")
+    ax_xy.set_ylabel("y (m)")
+    title = mission.name if mission is not None else "run"
+    ax_xy.set_title(f"{title}: trajectories, formation every {t[-1] / max(1, snapshots - 1):.0f} s")
+    ax_xy.legend(loc="best", fontsize=8)
+    ax_xy.grid(alpha=0.3)
+
+    err = np.hypot(*(rec.xy - rec.xi_d).transpose(2, 0, 1)) * 1000
+    for i, name in enumerate(names):
+        c = COLORS[i % len(COLORS)]
+        ax_err.plot(t, err[:, i], color=c, lw=1.0, label=name)
+        ax_u.plot(t, rec.u[:, i], color=c, lw=1.0)
+        ax_w.plot(t, np.degrees(rec.w[:, i]), color=c, lw=1.0)
+    ax_err.set_yscale("symlog", linthresh=10)
+    ax_err.set_ylabel("position error (mm)")
+    ax_err.set_title("error against the desired place")
+    ax_err.legend(fontsize=8)
+    ax_u.set_ylabel("u (m/s)")
+    ax_w.set_ylabel("omega (deg/s)")
+    ax_w.set_xlabel("t (s)")
+    for ax in (ax_err, ax_u, ax_w):
+        ax.grid(alpha=0.3)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)

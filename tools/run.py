@@ -1,0 +1,281 @@
+"""``p3dx run``: a formation mission on emulated robots (default) or real ones.
+
+With no mission, the paper's circle (fixtures/missions/sim-circle.yaml) with three emulated
+robots in lock-step. ``--realtime`` serves the emulated robots on pseudo-terminals and drives
+them through the threaded driver on the wall clock (the path a real robot takes);
+``--robot NAME=URL`` drives real robots.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from p3dx.control.mission import Mission, MissionError, load_mission, mission_metrics
+from p3dx.paths import fixture
+from p3dx.tools.cli import ToolError
+
+DEFAULT_MISSION = "sim-circle.yaml"
+
+# The robustness preset of the missions issue: theta off by 20 % (a different pattern per
+# robot), one sample of loop latency (half each way) and 5 mm/s noise on the wheel velocities.
+ROBUST_THETA = ((1.2, 0.8, 1.2, 0.8, 1.2, 0.8), (0.8, 1.2, 0.8, 1.2, 0.8, 1.2),
+                (1.2, 1.2, 0.8, 0.8, 1.2, 1.2), (0.8, 0.8, 1.2, 1.2, 0.8, 0.8))
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("mission", nargs="?",
+                   help=f"mission YAML (default: the paper's circle, {DEFAULT_MISSION})")
+    p.add_argument("--robot", action="append", default=[], metavar="NAME=URL",
+                   help="drive a real robot for mission robot NAME (repeat; all or none)")
+    p.add_argument("--realtime", action="store_true",
+                   help="emulated robots in real time on pseudo-terminals via the threaded driver")
+    p.add_argument("--log", metavar="FILE.mcap", help="record everything to an MCAP file")
+    p.add_argument("--plot", metavar="FILE.png", help="draw trajectories, errors and velocities")
+    p.add_argument("--json", action="store_true", help="print the metrics as one JSON object")
+    p.add_argument("--law", choices=["feedforward", "paper"],
+                   help="formation/dynamic law; 'paper' also sets the paper's gains "
+                        "(kx = ky = 0.35, ku = kw = 0.8)")
+    p.add_argument("--robust", action="store_true",
+                   help="emulated robots with theta off by 20%%, one sample of latency and "
+                        "5 mm/s velocity noise")
+    p.add_argument("--duration", type=float, metavar="S", help="stop after S seconds")
+
+
+def resolve_mission(args: argparse.Namespace) -> Mission:
+    path = Path(args.mission) if args.mission else fixture("missions", DEFAULT_MISSION)
+    if args.mission and not path.exists():
+        alt = fixture("missions", args.mission if args.mission.endswith(".yaml")
+                      else args.mission + ".yaml")
+        if alt.exists():
+            path = alt
+    try:
+        mission = load_mission(path)
+    except MissionError as exc:
+        raise ToolError(str(exc)) from None
+    if args.law == "paper":
+        mission = dataclasses.replace(mission, controller=dataclasses.replace(
+            mission.controller, law="paper", kx=0.35, ky=0.35, ku=0.8, kw=0.8))
+    elif args.law == "feedforward":
+        mission = dataclasses.replace(mission, controller=dataclasses.replace(
+            mission.controller, law="feedforward"))
+    if args.duration is not None:
+        if not args.duration > 0:
+            raise ToolError(f"--duration: expected seconds > 0, got {args.duration}")
+        mission = dataclasses.replace(mission, duration_s=min(args.duration, mission.duration_s))
+    return mission
+
+
+def robust_faults(mission: Mission) -> list[Any]:
+    from p3dx.emulator import Faults
+
+    return [Faults(theta_scale=ROBUST_THETA[i % len(ROBUST_THETA)], latency_s=mission.t0_s / 2,
+                   velocity_noise_mps=0.005) for i in range(mission.n_robots)]
+
+
+def mission_faults(mission: Mission) -> list[Any]:
+    """The mission file's own ``emulator`` section as per-robot faults."""
+    from p3dx.emulator import Faults
+
+    e = mission.emulator
+    return [Faults(theta_scale=e.theta_scale[i] if e.theta_scale else 1.0,
+                   latency_s=e.latency_cycles * mission.t0_s / 2,
+                   velocity_noise_mps=e.velocity_noise_mps, slip=e.slip)
+            for i in range(mission.n_robots)]
+
+
+def parse_robot_urls(mission: Mission, given: list[str]) -> list[str]:
+    urls: dict[str, str] = {}
+    names = [r.name for r in mission.robots]
+    for item in given:
+        name, sep, url = item.partition("=")
+        if not sep or not url:
+            raise ToolError(f"--robot {item!r}: expected NAME=URL, e.g. r1=/dev/ttyUSB0")
+        if name not in names:
+            raise ToolError(f"--robot {item!r}: no robot {name!r} in the mission "
+                            f"(robots: {', '.join(names)})")
+        urls[name] = url
+    for spec in mission.robots:
+        if spec.name not in urls and spec.url:
+            urls[spec.name] = spec.url
+    missing = [n for n in names if n not in urls]
+    if missing:
+        raise ToolError(f"no URL for robot(s) {', '.join(missing)}: give --robot NAME=URL for "
+                        "every robot of the mission (or none, for emulated robots)")
+    return [urls[n] for n in names]
+
+
+class MissionLog:
+    """What ``--log`` records beside the raw bytes: poses, commands, formation, errors."""
+
+    def __init__(self, path: str) -> None:
+        from p3dx.log import LogWriter
+
+        self.writer = LogWriter(path)
+        self.t0 = time.time()
+
+    def raw(self, robot: str, direction: str, t: float, data: bytes) -> None:
+        self.writer.raw(robot, direction, t, data)
+
+    def step(self, mission: Mission, names: list[str], k: int, cycle: Any, res: Any,
+             t: float) -> None:
+        w = self.writer
+        actual = cycle.truth if cycle.truth is not None else cycle.measured
+        for i, name in enumerate(names):
+            st = cycle.states[i]
+            w.pose(name, t, st.x, st.y, st.yaw)
+            w.message(f"/{name}/command", t, {"uc_mps": res.uc[i], "wc_radps": res.wc[i]},
+                      "p3dx.Command")
+        w.message("/mission/formation", t, {
+            "k": k, "t_s": k * mission.t0_s, "names": names,
+            "xy": actual[:, :2], "psi": actual[:, 2], "measured": cycle.measured,
+            "xi_d": res.xi_d, "z": res.z, "zd": res.zd, "mode": res.mode,
+        }, "p3dx.Formation")
+
+    def close(self) -> None:
+        self.writer.close()
+
+
+def execute(mission: Mission, args: argparse.Namespace, progress: bool) -> tuple[Any, str]:
+    from p3dx import fleet_run as R
+
+    log = MissionLog(args.log) if args.log else None
+    on_raw = log.raw if log else None
+    server = None
+    thread = None
+    tmp = None
+    try:
+        if args.robot or any(r.url for r in mission.robots):
+            if args.robust:
+                raise ToolError("--robust applies to emulated robots only")
+            fleet: Any = R.ThreadedFleet(mission, parse_robot_urls(mission, args.robot),
+                                         log=log.writer if log else None)
+            kind = "real robots"
+        else:
+            faults = robust_faults(mission) if args.robust else mission_faults(mission)
+            if args.realtime:
+                from p3dx.emulator import RobotSpec, Server, World
+                from p3dx.params import builtin_params
+
+                base = builtin_params("p3dx-sh")
+                world = World([RobotSpec(name=r.name, pose=R.axle_start(r.start, base.a_m),
+                                         faults=f)
+                               for r, f in zip(mission.robots, faults, strict=True)])
+                tmp = tempfile.TemporaryDirectory(prefix="p3dx-run-")
+                server = Server(world, tcp_base=None, pty_prefix=str(Path(tmp.name) / "robot"))
+                thread = threading.Thread(target=server.serve_forever, daemon=True)
+                thread.start()
+                urls = [ep.pty_link for ep in server.endpoints]
+                fleet = R.ThreadedFleet(mission, urls, world=world,
+                                        log=log.writer if log else None)
+                kind = "emulated, real time over pseudo-terminals"
+            else:
+                fleet = R.LockstepFleet(mission, faults=faults, on_raw=on_raw)
+                kind = "emulated, lock-step"
+        total = int(round(mission.duration_s / mission.t0_s))
+        start = time.monotonic()
+        last_print = [start]
+
+        def on_step(k: int, cycle: Any, res: Any) -> None:
+            t = k * mission.t0_s
+            if log:
+                log.step(mission, fleet.names, k, cycle, res, t)
+            now = time.monotonic()
+            if progress and now - last_print[0] >= 1.0:
+                last_print[0] = now
+                actual = cycle.truth if cycle.truth is not None else cycle.measured
+                err = np.hypot(*(actual[:, :2] - res.xi_d).T) * 1000
+                print(f"  t = {t:6.1f} s of {mission.duration_s:g}   errors (mm): "
+                      + "  ".join(f"{n} {e:7.1f}" for n, e in zip(fleet.names, err, strict=True)),
+                      file=sys.stderr)
+
+        run = R.run_mission(mission, fleet, on_step=on_step, steps=total)
+        run.info["wall_s"] = time.monotonic() - start
+        run.info["misses"] = getattr(fleet, "misses", 0)
+        return run, kind
+    except R.FleetError as exc:
+        raise ToolError(str(exc)) from None
+    finally:
+        if server is not None:
+            server.stop()
+            if thread is not None:
+                thread.join(2.0)
+            server.close()
+        if tmp is not None:
+            tmp.cleanup()
+        if log:
+            log.close()
+
+
+def _fmt(value: Any, digits: int = 1) -> str:
+    if value is None:
+        return "-"
+    return f"{value:.{digits}f}"
+
+
+def print_table(mission: Mission, metrics: dict[str, Any], kind: str, info: dict[str, Any],
+                out: Any) -> None:
+    c = mission.controller
+    print(f"mission {mission.name}: {mission.description}", file=out)
+    print(f"  {mission.n_robots} robots, {kind}, law {c.law} (kx {c.kx}, ky {c.ky}, ku {c.ku}, "
+          f"kw {c.kw}), {mission.duration_s:g} s in {info.get('wall_s', 0):.1f} s wall",
+          file=out)
+    head = (f"  {'robot':<8}{'ss max':>9}{'rms':>8}{'alpha max':>11}{'l max':>8}"
+            f"{'hold':>8}{'heading':>9}{'converge':>10}")
+    print(head, file=out)
+    print(f"  {'':<8}{'mm':>9}{'mm':>8}{'deg':>11}{'mm':>8}{'mm':>8}{'deg':>9}{'s':>10}",
+          file=out)
+    for name, r in metrics["robots"].items():
+        print(f"  {name:<8}{_fmt(r.get('ss_max_mm')):>9}{_fmt(r.get('rms_mm')):>8}"
+              f"{_fmt(r.get('ss_alpha_max_deg'), 2):>11}{_fmt(r.get('ss_l_max_mm')):>8}"
+              f"{_fmt(r.get('hold_max_mm')):>8}{_fmt(r.get('final_heading_error_deg'), 2):>9}"
+              f"{_fmt(r.get('t_converge_s')):>10}", file=out)
+    print(f"  {'all':<8}{_fmt(metrics['ss_max_mm']):>9}{_fmt(metrics['rms_mm']):>8}"
+          f"{'':>11}{'':>8}{_fmt(metrics['hold_max_mm']):>8}"
+          f"{_fmt(metrics['final_heading_error_deg'], 2):>9}"
+          f"{_fmt(metrics['t_converge_s']):>10}", file=out)
+    paper = mission.paper_error_mm
+    if paper is not None:
+        ss = metrics["ss_max_mm"]
+        ratio = f", {paper / ss:.0f} times smaller" if ss else ""
+        print(f"  paper: largest |ex|, |ey| after convergence < {paper:g} mm; "
+              f"here {_fmt(ss)} mm{ratio}", file=out)
+    if info.get("misses"):
+        print(f"  {info['misses']} control steps ran without a fresh SIP from every robot",
+              file=out)
+
+
+def run(args: argparse.Namespace) -> int:
+    mission = resolve_mission(args)
+    if args.plot:
+        from p3dx.tools.extras import require
+
+        require("matplotlib", "plot")
+    realtime = bool(args.realtime or args.robot)
+    mission_run, kind = execute(mission, args, progress=realtime and not args.json)
+    metrics = mission_metrics(mission, mission_run.record, mission_run.names)
+    metrics["backend"] = kind
+    metrics["law"] = mission.controller.law
+    if args.json:
+        print(json.dumps(metrics, default=float))
+    else:
+        print_table(mission, metrics, kind, mission_run.info, sys.stdout)
+    if args.plot:
+        from p3dx.tools.plotting import plot_run
+
+        plot_run(mission, mission_run.record, mission_run.names, args.plot)
+        if not args.json:
+            print(f"  plot: {args.plot}")
+    if args.log and not args.json:
+        print(f"  log: {args.log}")
+    return 0 if all(math.isfinite(v) for v in [metrics["ss_max_mm"] or 0.0]) else 1
