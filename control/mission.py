@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Sequence
+import dataclasses
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
@@ -123,6 +124,27 @@ class Mission:
             s = 1.0 if change.blend_s <= 0 else (t - change.t_s) / change.blend_s
             current = F.blend_shape(current, change.shape, min(1.0, s))
         return current
+
+
+def pair_mission(mission: Mission, follower: int) -> Mission:
+    """The mission as the leader and robot ``follower`` alone see it (Remark 6).
+
+    The formation law is decentralised: a follower's command needs only its own state, the
+    leader's and its own desired place. Running :class:`MissionController` on this two-robot
+    mission with states ``[leader, follower]`` gives exactly the follower's row of the full
+    formation (row 0 is the leader's own command, the same for every pair). This is what an
+    on-robot daemon runs.
+    """
+    if not 1 <= follower < mission.n_robots:
+        raise ValueError(f"follower: expected 1..{mission.n_robots - 1}, got {follower}")
+    j = follower - 1
+    changes = tuple(FormationChange(c.t_s, F.Shape(c.shape.l[j:j + 1], c.shape.bearing[j:j + 1]),
+                                    c.blend_s) for c in mission.formation)
+    scale = mission.emulator.theta_scale
+    emulator = dataclasses.replace(
+        mission.emulator, theta_scale=(scale[0], scale[follower]) if scale else ())
+    return dataclasses.replace(mission, robots=(mission.robots[0], mission.robots[follower]),
+                               formation=changes, emulator=emulator)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -636,8 +658,9 @@ def mission_metrics(mission: Mission, rec: RunRecord, names: Sequence[str]) -> d
     err = rec.xy - rec.xi_d  # (K, N, 2)
     norm = np.hypot(err[..., 0], err[..., 1])
     ss = steady_mask(mission, rec.t, rec.moving)
-    if mission.reference.sample(0.0).moving and not ss.any():
-        ss = rec.moving.copy()
+    if not ss.any():
+        # A run too short for the steady window (a test, --duration): its second half.
+        ss = rec.moving & (rec.t >= rec.t[-1] / 2)
     ez = F.formation_error(rec.z, rec.zd)  # (K, N, 2), alpha rows wrapped
 
     events = mission.events()

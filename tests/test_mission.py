@@ -157,3 +157,28 @@ def test_fixed_point_reaches_position_and_heading() -> None:
     assert np.hypot(x[0, 0] - 5.0, x[0, 1]) < 0.015
     assert abs(math.degrees(x[0, 2]) - 45.0) < 2.0
     assert np.max(np.hypot(*(x[:, :2] - res.xi_d).T)) < 0.015
+
+
+def test_pair_mission_gives_the_followers_row_of_the_whole_formation() -> None:
+    from p3dx.control.mission import pair_mission
+
+    m = load_mission(fixture("missions", "sim-line.yaml"))
+    n = m.n_robots
+    theta = np.tile(M.THETA_PAPER, (n, 1))
+    a = np.full(n, M.A_PAPER)
+    full = MissionController(m, theta, a, np.full(n, 1.2), np.full(n, 5.0))
+    pairs = [MissionController(pair_mission(m, i), theta[:2], a[:2], np.full(2, 1.2),
+                               np.full(2, 5.0)) for i in range(1, n)]
+    rng = np.random.default_rng(3)
+    x = np.zeros((n, 5))
+    for i, r in enumerate(m.robots):
+        x[i, :3] = r.start
+    for k in range(300):  # across the formation change at 20 s
+        res = full.step(k, x)
+        for i, ctl in enumerate(pairs, start=1):
+            one = ctl.step(k, x[[0, i]])
+            assert one.uc[1] == pytest.approx(res.uc[i], abs=1e-9)
+            assert one.wc[1] == pytest.approx(res.wc[i], abs=1e-9)
+            assert one.uc[0] == pytest.approx(res.uc[0], abs=1e-9)
+        x = M.step(x, np.stack([res.uc, res.wc], -1), theta, a, m.t0_s)
+        x[:, 3:] += rng.normal(0, 0.002, (n, 2))
