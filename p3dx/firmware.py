@@ -87,6 +87,11 @@ _UNITS_PER_RAD = HEADING_UNITS / TWO_PI
 _DECIDEG_PER_RAD = 1800.0 / math.pi
 
 
+_make_sip = P.Sip._make
+# Tail fields a P3-DX does not send (after FAULTFLAGS), and no extra bytes.
+_SIP_ABSENT = (None,) * (len(P.Sip._fields) - 22) + (b"",)
+
+
 def _s16(v: int) -> int:
     return v if -32768 <= v <= 32767 else (32767 if v > 0 else -32768)
 
@@ -832,6 +837,7 @@ class Firmware:
                 self._t = t_end
             return
         plant, tr, rr = self._plant, self._trans, self._rot
+        step = plant.step
         max_step = self.max_step_s
         walls = self.walls
         slip = self.slip
@@ -839,17 +845,22 @@ class Firmware:
         drift = bool(slip or dx or dy)
         armed = self._phase == 4 and not self._watchdog_tripped
         t_wd = self._last_command + self.params.watchdog_s if armed else math.inf
+        # Each ramp's (slope, time to its next corner, value there), re-planned only at corners
+        # and when the targets change.
+        su, hu, cu = tr.plan()
+        sw, hw, cw = rr.plan()
         while t_end - t > EPS_T:
-            if t_wd - t <= EPS_T:
+            if t_wd - t <= EPS_T or self._next_servo - t <= EPS_T:
                 self._t = t
-                self._watchdog_tripped = True
-                self.stats.watchdog_stops += 1
+                if t_wd - t <= EPS_T:
+                    self._watchdog_tripped = True
+                    self.stats.watchdog_stops += 1
+                    t_wd = math.inf
+                if self._next_servo - t <= EPS_T:
+                    self._next_servo = t + SERVO_PERIOD_S
                 self._refresh_targets()
-                t_wd = math.inf
-            if self._next_servo - t <= EPS_T:
-                self._t = t
-                self._next_servo = t + SERVO_PERIOD_S
-                self._refresh_targets()
+                su, hu, cu = tr.plan()
+                sw, hw, cw = rr.plan()
             h = t_end - t
             if max_step < h:
                 h = max_step
@@ -857,20 +868,29 @@ class Firmware:
                 h = t_wd - t
             if self._next_servo - t < h:
                 h = self._next_servo - t
-            su, hu, cu = tr.plan()
-            sw, hw, cw = rr.plan()
             if hu < h:
                 h = hu
             if hw < h:
                 h = hw
             if walls:
                 before = (plant.x, plant.y, plant.psi, plant.d, self._slip_x, self._slip_y)
-            x0, y0 = plant.x, plant.y
-            plant.step(h, tr.value, su, rr.value, sw)
+            if drift:
+                x0, y0 = plant.x, plant.y
+            step(h, tr.value, su, rr.value, sw)
             if su:
-                tr.value = cu if h >= hu - EPS_T else tr.value + su * h
+                if h >= hu - EPS_T:
+                    tr.value = cu
+                    su, hu, cu = tr.plan()
+                else:
+                    tr.value += su * h
+                    hu -= h
             if sw:
-                rr.value = cw if h >= hw - EPS_T else rr.value + sw * h
+                if h >= hw - EPS_T:
+                    rr.value = cw
+                    sw, hw, cw = rr.plan()
+                else:
+                    rr.value += sw * h
+                    hw -= h
             if drift:
                 # Slip and eq. (1)'s dx, dy move the truth, not the wheels.
                 self._slip_x += dx * h - slip * (plant.x - x0)
@@ -1001,7 +1021,13 @@ class Firmware:
     def _sip(self, t: float) -> P.Sip:
         sonar = self._update_slow_state(t)
         plant = self._plant
-        ox, oy, oth = self._odometry()
+        # odometry: the wheels' axle pose seen from the odometry frame (as _odometry)
+        psi, a = plant.psi, plant.a
+        gx, gy, gth = self._odom_origin
+        c, s = math.cos(gth), math.sin(gth)
+        ddx = plant.x - a * math.cos(psi) - gx
+        ddy = plant.y - a * math.sin(psi) - gy
+        ox, oy, oth = c * ddx + s * ddy, c * ddy - s * ddx, psi - gth
         du = self._dist_units
         xpos = round(ox * du) % 32768
         ypos = round(oy * du) % 32768
@@ -1031,11 +1057,12 @@ class Firmware:
         else:
             control = thpos
         decivolts = round(self._battery_v * 10.0)
-        return P.Sip(
+        # Sip._make skips the keyword-argument __new__ (this runs for every SIP).
+        return _make_sip((
             0x33 if moving else 0x32, xpos, ypos, thpos, l_vel, r_vel, min(255, decivolts),
             stall, control, flags, 0, tuple(sonar),
-            0, 0, 0, 0, self._digout, decivolts, 0, rotvel, 0,
-        )
+            0, 0, 0, 0, self._digout, decivolts, 0, rotvel, 0, *_SIP_ABSENT,
+        ))
 
     def _encoder_packet(self) -> P.EncoderPacket:
         def ticks(m: float) -> int:
