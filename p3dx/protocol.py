@@ -978,6 +978,27 @@ def decode_sip(packet_id: int, data: bytes) -> Sip:
 
 
 def encode_sip_body(sip: Sip) -> bytes:
+    """ID + data of a SIP. One cached struct per shape (the emulator's hot path); the field-by-
+    field checks run only when packing fails, to name the field that is out of range."""
+    tail = sip[12:26]
+    k = tail.index(None) if None in tail else len(SIP_TAIL)
+    sonar = sip.sonar
+    count = len(sonar)
+    if (sip.packet_id == 0x32 or sip.packet_id == 0x33) and count <= 80 and (
+            k == len(SIP_TAIL) or tail[k:].count(None) == len(SIP_TAIL) - k):
+        shape = _SIP_AT.get((count, k))
+        if shape is None:
+            shape = _SIP_AT[(count, k)] = (
+                struct.Struct("<B" + _sip_layout(count, k).format[1:]), _NONE_TAIL[k:])
+        flat = [v for reading in sonar for v in reading] if count else ()
+        try:
+            return shape[0].pack(*sip[:11], count, *flat, *tail[:k]) + sip.extra
+        except struct.error:
+            pass
+    return _encode_sip_body_checked(sip)
+
+
+def _encode_sip_body_checked(sip: Sip) -> bytes:
     if sip.packet_id not in (0x32, 0x33):
         raise ValueError(f"Sip packet_id: {sip.packet_id:#x} is not 0x32 or 0x33")
     for name, (lo, hi) in zip(_SIP_CORE_FIELDS, _SIP_CORE_RANGES, strict=False):

@@ -1,0 +1,101 @@
+"""`p3dx run`: the seven paper cases through the full protocol, the targets of the missions
+issue as regression tests, and one real-time run over pseudo-terminals."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+
+import pytest
+
+from p3dx.control.mission import mission_metrics
+from p3dx.paths import fixture
+from p3dx.tools import run as run_tool
+
+MISSIONS = ["sim-circle", "sim-eight", "sim-line", "exp-line", "exp-fixed-point",
+            "exp-circle", "exp-right-angle"]
+FIXED_POINTS = {"exp-fixed-point", "exp-right-angle"}
+
+
+def args_for(mission: str, **extra) -> argparse.Namespace:
+    ns = argparse.Namespace(mission=str(fixture("missions", f"{mission}.yaml")), robot=[],
+                            realtime=False, log=None, plot=None, json=True, law=None,
+                            robust=False, duration=None)
+    for key, value in extra.items():
+        setattr(ns, key, value)
+    return ns
+
+
+def metrics_of(args: argparse.Namespace) -> dict:
+    mission = run_tool.resolve_mission(args)
+    result, _ = run_tool.execute(mission, args, progress=False)
+    return mission_metrics(mission, result.record, result.names)
+
+
+@pytest.mark.parametrize("mission", MISSIONS)
+def test_feedforward_law_within_5_mm(mission: str) -> None:
+    m = metrics_of(args_for(mission))
+    assert m["ss_max_mm"] < 5.0, m
+    if mission in FIXED_POINTS:
+        assert m["hold_max_mm"] < 15.0, m
+        assert m["final_heading_error_deg"] < 2.0, m
+
+
+@pytest.mark.parametrize("mission", MISSIONS)
+def test_robust_within_40_mm(mission: str) -> None:
+    m = metrics_of(args_for(mission, robust=True))
+    assert m["ss_max_mm"] < 40.0, m
+    if mission in FIXED_POINTS:
+        assert m["hold_max_mm"] < 15.0, m
+        assert m["final_heading_error_deg"] < 2.0, m
+
+
+# The paper's own figures: 65 mm on the circle, 70 on the line, 85 on the eight. A faithful
+# implementation of the printed laws lands at that level (the lag of NOTES.md).
+@pytest.mark.parametrize(("mission", "low", "high"),
+                         [("sim-circle", 50, 75), ("sim-line", 55, 80), ("sim-eight", 55, 95)])
+def test_paper_law_lands_at_the_papers_error_level(mission: str, low: float, high: float) -> None:
+    m = metrics_of(args_for(mission, law="paper"))
+    assert low < m["ss_max_mm"] < high, m
+
+
+def test_cli_json_end_to_end(tmp_path) -> None:
+    log = tmp_path / "run.mcap"
+    out = subprocess.run([sys.executable, "-m", "p3dx", "run", "exp-line", "--json",
+                          "--duration", "20", "--log", str(log)],
+                         capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    m = json.loads(out.stdout)
+    for key in ("ss_max_mm", "rms_mm", "hold_max_mm", "final_heading_error_deg",
+                "t_converge_s", "robots"):
+        assert key in m
+    assert set(m["robots"]) == {"r1", "r2", "r3"}
+    assert m["ss_max_mm"] < 5.0
+    from p3dx.log import read
+
+    topics = {rec.topic for rec in read(log)}
+    assert {"/r1/raw/rx", "/r1/raw/tx", "/r1/pose", "/mission/formation",
+            "/r2/command"} <= topics
+
+
+def test_bad_mission_is_one_line(tmp_path) -> None:
+    bad = tmp_path / "m.yaml"
+    bad.write_text("name: x\nduration_s: -1\n")
+    out = subprocess.run([sys.executable, "-m", "p3dx", "run", str(bad)], capture_output=True,
+                         text=True, timeout=60)
+    assert out.returncode != 0
+    assert "m.yaml" in out.stderr and "duration_s" in out.stderr
+    assert "Traceback" not in out.stderr
+
+
+def test_realtime_over_ptys_agrees_with_lockstep() -> None:
+    lock = metrics_of(args_for("exp-line", duration=20.0))
+    real = metrics_of(args_for("exp-line", duration=20.0, realtime=True))
+    # Real time adds scheduling jitter; the controller must hold the same few-mm level.
+    assert real["ss_max_mm"] < 10.0, real
+    assert abs(real["ss_max_mm"] - lock["ss_max_mm"]) < 8.0
+    for name in ("r2", "r3"):
+        assert real["robots"][name]["t_converge_s"] == pytest.approx(
+            lock["robots"][name]["t_converge_s"], abs=1.0)
