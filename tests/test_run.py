@@ -99,3 +99,23 @@ def test_realtime_over_ptys_agrees_with_lockstep() -> None:
     for name in ("r2", "r3"):
         assert real["robots"][name]["t_converge_s"] == pytest.approx(
             lock["robots"][name]["t_converge_s"], abs=1.0)
+
+
+def test_plot_from_run_and_from_log(tmp_path) -> None:
+    log = tmp_path / "run.mcap"
+    png = tmp_path / "run.png"
+    out = subprocess.run([sys.executable, "-m", "p3dx", "run", "exp-line", "--duration", "16",
+                          "--log", str(log), "--plot", str(png)],
+                         capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    again = tmp_path / "again.png"
+    out = subprocess.run([sys.executable, "-m", "p3dx", "plot", str(log), "-o", str(again)],
+                         capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert again.stat().st_size > 10_000
+    from p3dx.tools.plot import record_from_log
+
+    record, names = record_from_log(str(log))
+    assert names == ["r1", "r2", "r3"]
+    assert record.xy.shape == (160, 3, 2)
