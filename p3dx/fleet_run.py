@@ -151,8 +151,9 @@ class LockstepFleet:
                         break
 
     def connect(self) -> None:
-        for drv in self.drivers:
+        for i, drv in enumerate(self.drivers):
             drv.start(self.now)
+            self._flush(i)  # SYNC0 goes out now (next_deadline does not count queued bytes)
         self.run_until(lambda: all(d.connected or d.failure for d in self.drivers), 30.0)
         for name, drv in zip(self.names, self.drivers, strict=True):
             if not drv.connected:

@@ -56,3 +56,26 @@ def test_bad_input_gives_one_line_not_a_traceback(tmp_path) -> None:
     assert missing.returncode != 0 and "no such file" in missing.stderr.decode()
     unknown = run_decode("--subtype", "p9zz", "--hex", str(CAPTURE))
     assert unknown.returncode != 0 and "p9zz" in unknown.stderr.decode()
+
+
+def test_mcap_log_decodes_per_robot_and_direction(tmp_path) -> None:
+    from p3dx.log import LogWriter
+
+    path = tmp_path / "raw.mcap"
+    sip = P.Sip(0x33, 10, 20, 30, 300, 300, 125, 0, 30, 1, 0, ())
+    with LogWriter(path) as log:
+        # Two robots' streams cut mid-frame and interleaved: each must stay whole.
+        for robot, offset in (("a", 0), ("b", 1000)):
+            frame = sip._replace(xpos=offset + 10).encode()
+            log.raw(robot, "rx", 1.0, frame[:7])
+        for robot, offset in (("a", 0), ("b", 1000)):
+            frame = sip._replace(xpos=offset + 10).encode()
+            log.raw(robot, "rx", 1.1, frame[7:])
+        log.raw("a", "tx", 1.2, P.Vel(250).encode())
+    result = run_decode(str(path))
+    assert result.returncode == 0, result.stderr
+    records = [json.loads(line) for line in result.stdout.splitlines()]
+    sips = {r["robot"]: r["fields"]["xpos"] for r in records if r["name"] == "SIP"}
+    assert sips == {"a": 10, "b": 1010}
+    vel = [r for r in records if r["name"] == "VEL"]
+    assert vel[0]["robot"] == "a" and vel[0]["source"] == "client" and vel[0]["t"] == 1.2

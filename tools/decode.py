@@ -90,19 +90,25 @@ class SiConverter:
         return {}
 
 
-def frame_records(chunks: Iterable[tuple[str, float | None, bytes]],
-                  conv: SiConverter) -> Iterator[dict[str, Any]]:
-    """JSON-ready records for every frame in byte chunks of ``(source, t, data)``."""
-    decoders: dict[str, P.Decoder] = {}
+Chunk = tuple[str | None, str, float | None, bytes]  # robot, source, time, bytes
 
-    def records(source: str, t: float | None, packets: list[Any]) -> Iterator[dict[str, Any]]:
+
+def frame_records(chunks: Iterable[Chunk], conv: SiConverter) -> Iterator[dict[str, Any]]:
+    """JSON-ready records for every frame in byte chunks of ``(robot, source, t, data)``;
+    each robot and direction has its own decoder, so interleaved streams stay apart."""
+    decoders: dict[tuple[str | None, str], P.Decoder] = {}
+
+    def records(robot: str | None, source: str, t: float | None,
+                packets: list[Any]) -> Iterator[dict[str, Any]]:
         for packet in packets:
+            rec: dict[str, Any] = {"robot": robot} if robot is not None else {}
             if isinstance(packet, P.Rejected):
-                yield {"name": "REJECTED", "source": source, "checksum": "bad",
-                       "reason": packet.reason, "hex": packet.frame.hex()}
+                rec.update({"name": "REJECTED", "source": source, "checksum": "bad",
+                            "reason": packet.reason, "hex": packet.frame.hex()})
+                yield rec
                 continue
-            rec: dict[str, Any] = {"name": P.packet_name(packet), "id": P.packet_id_of(packet),
-                                   "source": source}
+            rec.update({"name": P.packet_name(packet), "id": P.packet_id_of(packet),
+                        "source": source})
             if t is not None:
                 rec["t"] = t
             rec["checksum"] = "ok"
@@ -112,22 +118,24 @@ def frame_records(chunks: Iterable[tuple[str, float | None, bytes]],
                 rec["si"] = si
             yield rec
 
-    for source, t, data in chunks:
-        if source not in decoders:
-            decoders[source] = P.Decoder(source, keep_rejects=True)  # type: ignore[arg-type]
-        yield from records(source, t, decoders[source].feed(data))
-    for source, decoder in decoders.items():
-        yield from records(source, None, decoder.flush())
-    yield {"summary": {s: vars(d.stats) for s, d in decoders.items()}}
+    for robot, source, t, data in chunks:
+        key = (robot, source)
+        if key not in decoders:
+            decoders[key] = P.Decoder(source, keep_rejects=True)  # type: ignore[arg-type]
+        yield from records(robot, source, t, decoders[key].feed(data))
+    for (robot, source), decoder in decoders.items():
+        yield from records(robot, source, None, decoder.flush())
+    yield {"summary": {(f"{r} {s}" if r else s): vars(d.stats)
+                       for (r, s), d in decoders.items()}}
 
 
-def _input_chunks(args: argparse.Namespace) -> Iterator[tuple[str, float | None, bytes]]:
+def _input_chunks(args: argparse.Namespace) -> Iterator[Chunk]:
     name = args.file
     if name != "-" and name.endswith(".mcap"):
         from p3dx.log import read_raw
 
         for rec in read_raw(name):
-            yield ("robot" if rec.direction == "rx" else "client", rec.t, rec.data)
+            yield (rec.robot, "robot" if rec.direction == "rx" else "client", rec.t, rec.data)
         return
     if name == "-":
         data = sys.stdin.buffer.read()
@@ -138,7 +146,7 @@ def _input_chunks(args: argparse.Namespace) -> Iterator[tuple[str, float | None,
         data = path.read_bytes()
     if args.hex:
         data = parse_hex(data.decode("ascii", errors="replace"), name)
-    yield (args.source, None, data)
+    yield (None, args.source, None, data)
 
 
 def run(args: argparse.Namespace, out: TextIO | None = None) -> int:
