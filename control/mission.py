@@ -10,9 +10,9 @@ heading). :func:`mission_metrics` turns a run's errors into the figures of the p
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Callable, Sequence
-import dataclasses
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
