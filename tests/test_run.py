@@ -119,3 +119,40 @@ def test_plot_from_run_and_from_log(tmp_path) -> None:
     record, names = record_from_log(str(log))
     assert names == ["r1", "r2", "r3"]
     assert record.xy.shape == (160, 3, 2)
+
+
+def test_robot_urls_drive_robots_on_tcp() -> None:
+    """--robot NAME=URL: the path of real robots, here emulated ones on TCP ports."""
+    import threading
+
+    from p3dx.emulator import RobotSpec, Server, World
+    from p3dx.fleet_run import axle_start
+
+    args = args_for("exp-line", duration=8.0)
+    mission = run_tool.resolve_mission(args)
+    world = World([RobotSpec(name=r.name, pose=axle_start(r.start, 0.2))
+                   for r in mission.robots])
+    with Server(world, tcp_base=0) as server:
+        thread = threading.Thread(target=server.serve_forever, daemon=True)
+        thread.start()
+        try:
+            args.robot = [f"{r.name}=socket://{ep.tcp[0]}:{ep.tcp[1]}"
+                          for r, ep in zip(mission.robots, server.endpoints, strict=True)]
+            result, kind = run_tool.execute(mission, args, progress=False)
+        finally:
+            server.stop()
+            thread.join(2.0)
+    assert kind == "real robots"
+    m = mission_metrics(mission, result.record, result.names)
+    # No truth for real robots: errors are of odometry, which the emulator keeps exact here.
+    assert m["ss_max_mm"] < 10.0, m
+    assert all(fw.state == "wait" for fw in world.firmwares)  # CLOSE at the end
+
+
+def test_robot_url_errors_are_clear() -> None:
+    args = args_for("exp-line", robot=["r9=socket://127.0.0.1:1"])
+    with pytest.raises(run_tool.ToolError, match="no robot 'r9'"):
+        run_tool.execute(run_tool.resolve_mission(args), args, progress=False)
+    args = args_for("exp-line", robot=["r1=socket://127.0.0.1:1"])
+    with pytest.raises(run_tool.ToolError, match="r2, r3"):
+        run_tool.execute(run_tool.resolve_mission(args), args, progress=False)
