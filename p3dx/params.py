@@ -833,6 +833,11 @@ def _load_aria(path: Path, text: str, base: RobotParams | None) -> RobotParams:
     for name in half_length:
         changes[name] = length / 2.0
     changes["model"] = path.stem
+    # A .p file's working maxima (TransVelMax 1500, say) come from a real robot whose FLASH
+    # Top values we do not know: the Top values rise to them rather than refuse the file.
+    for working, top in _AT_MOST:
+        if working in changes and changes[working] > changes.get(top, getattr(base, top)):
+            changes[top] = changes[working]
     try:
         return base.replace(**changes)
     except ParamsError as error:

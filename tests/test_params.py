@@ -352,8 +352,17 @@ P_ERRORS = [
     ("Subclass p3dx\nSonarNum 2\nSonarUnit 0 1 2 3\n", "SonarNum", 2, "expected 1"),
     ("Subclass p3dx\nRobotRadius 250\nRobotRadius 260\n", "RobotRadius", 3, "first at line 2"),
     ("Subclass p3at\n", "Subclass", 1, "known subtypes: p3dx, p3dx-sh"),
-    ("Subclass p3dx\nTransVelMax 1500\n", "TransVelMax (trans_vel_max_mps)", 2, "at most"),
 ]
+
+
+def test_p_file_working_max_above_the_emulated_top_raises_the_top(tmp_path: Path) -> None:
+    # A real robot's .p may allow more than our nominal FLASH Top values: keep the file's.
+    path = tmp_path / "fast.p"
+    path.write_text("Subclass p3dx\nTransVelMax 1500\nRotVelMax 400\n")
+    params = load_params(path)
+    assert params.trans_vel_max_mps == pytest.approx(1.5)
+    assert params.trans_vel_top_mps == pytest.approx(1.5)
+    assert params.rot_vel_top_radps == pytest.approx(math.radians(400))
 
 
 @pytest.mark.parametrize("text, key, line, expected", P_ERRORS)
