@@ -934,6 +934,19 @@ def _sip_layout(count: int, k: int) -> struct.Struct:
 _SIP_AT: dict[tuple[int, int], tuple[struct.Struct, tuple[None, ...]]] = {}
 
 
+#: (frame count byte, sonar count) -> (layout from the ID byte on, sonar count, tail of Nones
+#: and empty extra) for SIPs whose layout fills the frame exactly: the decoder's fast path
+_SIP_BY_FRAME: dict[tuple[int, int], tuple[struct.Struct, int, tuple[Any, ...]]] = {}
+
+
+def _learn_sip_shape(count: int, n_sonar: int) -> None:
+    rest = count - 3 - 19 - 3 * n_sonar
+    k = _TAIL_FIT[rest] if rest < len(_TAIL_FIT) else len(SIP_TAIL)
+    layout = struct.Struct("<B" + _sip_layout(n_sonar, k).format[1:])
+    if layout.size == count - 2:
+        _SIP_BY_FRAME[(count, n_sonar)] = (layout, n_sonar, _NONE_TAIL[k:] + (b"",))
+
+
 def _decode_sip_at(buf: bytearray, offset: int, n: int) -> Sip | None:
     """Fast path of :func:`decode_sip`: ``n`` data bytes read in place; None if malformed."""
     count = buf[offset + 18]
@@ -1362,7 +1375,34 @@ class Decoder:
         pos = 0
         n = len(buf)
         words = _WORDS
+        shapes = _SIP_BY_FRAME if robot else None
+        frames = 0
         while True:
+            # Fast path: a SIP of a shape seen before starts right here (a stream of SIPs
+            # back to back, the common case). Anything else takes the general path below.
+            if (shapes is not None and n - pos >= 25 and buf[pos] == 0xFA
+                    and buf[pos + 1] == 0xFB):
+                count = buf[pos + 2]
+                end = pos + 3 + count
+                shape = shapes.get((count, buf[pos + 22]))
+                if shape is not None and end <= n and (buf[pos + 3] | 1) == 0x33:
+                    m = count - 2
+                    c = sum(words[m >> 1].unpack_from(buf, pos + 3)) & 0xFFFF
+                    if m & 1:
+                        c ^= buf[end - 3]
+                    if c == (buf[end - 2] << 8) | buf[end - 1]:
+                        layout, n_sonar, suffix = shape
+                        v = layout.unpack_from(buf, pos + 3)
+                        if n_sonar:
+                            it = iter(v[12 : 12 + 2 * n_sonar])
+                            sonar = tuple(zip(it, it, strict=False))
+                            out.append(_tuple_new(Sip, v[:11] + (sonar,)
+                                                  + v[12 + 2 * n_sonar :] + suffix))
+                        else:
+                            out.append(_tuple_new(Sip, v[:11] + ((),) + v[12:] + suffix))
+                        frames += 1
+                        pos = end
+                        continue
             start = buf.find(HEADER, pos)
             if start < 0:
                 # Keep a trailing FA: it may be the start of a header.
@@ -1409,12 +1449,15 @@ class Decoder:
             if robot and (pid == 0x32 or pid == 0x33) and m > 19:
                 sip = _decode_sip_at(buf, pos + 4, m - 1)
                 if sip is not None:
+                    if not sip.extra:
+                        _learn_sip_shape(count, len(sip.sonar))
                     out.append(sip)
                     pos = end
                     continue
             body = bytes(buf[pos + 4 : end - 2])
             out.append(self._parse(pid, body) if parse else (pid, body))
             pos = end
+        stats.frames += frames
         del buf[:pos]
         return out
 
