@@ -38,6 +38,7 @@ class LatencyEstimator:
     def __init__(self, theta: FloatArray, a: FloatArray, t0: float, *, max_delay: float = 2.0,
                  forget: float = 0.95, disturbance_gain: float = 0.2) -> None:
         self.theta = np.asarray(theta, float)
+        self._th = tuple(self.theta[..., i] for i in range(6))
         self.a = np.asarray(a, float)
         self.t0 = float(t0)
         self.max_half = int(round(2 * max_delay))
@@ -74,17 +75,20 @@ class LatencyEstimator:
             half = self.t0 / 2
             cand = range(self.max_half + 1)
             x = np.broadcast_to(self._previous, (len(cand),) + self._previous.shape)
-            delta = self._delta()
+            du, dw = self.disturbance[:, 0], self.disturbance[:, 1]
+            u = np.broadcast_to(self._previous[:, 3], (len(cand), len(self.a)))
+            w = np.broadcast_to(self._previous[:, 4], (len(cand), len(self.a)))
             for m in (-2, -1):
                 cmds = np.stack([self._acting(m, h) for h in cand])
-                x = M.step(x, cmds, self.theta, self.a, half, delta, max_substep=half)
-            miss = (x[..., 3] - s[:, 3]) ** 2 + (self.a * (x[..., 4] - s[:, 4])) ** 2
+                u, w = _velocity_step(u, w, cmds[..., 0], cmds[..., 1], self._th, half, du, dw)
+            x = np.stack([u, w], axis=-1)
+            miss = (x[..., 0] - s[:, 3]) ** 2 + (self.a * (x[..., 1] - s[:, 4])) ** 2
             self.score = self.forget * self.score + miss.T
             # Prefer the shorter delay unless a longer one explains the data clearly better.
             self.half_delay = np.argmin(self.score * (1.0 + 0.05 * np.arange(len(cand))), axis=1)
             # What the best candidate still misses is model error: integrate it (an observer).
             best = x[self.half_delay, np.arange(len(self.a))]
-            surprise = (s[:, 3:5] - best[:, 3:5]) / self.t0
+            surprise = (s[:, 3:5] - best) / self.t0
             self.disturbance += self.disturbance_gain * surprise
         self._previous = s
         return self.delay
@@ -109,3 +113,20 @@ class LatencyEstimator:
         """The command issued at this sample."""
         self._sent = self._sent[1:] + [np.stack([np.asarray(uc, float),
                                                  np.asarray(wc, float)], axis=-1)]
+
+
+def _velocity_step(u: FloatArray, w: FloatArray, uc: FloatArray, wc: FloatArray,
+                   th: tuple[FloatArray, ...], dt: float, du: FloatArray,
+                   dw: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """One RK4 step of eq. (1)'s velocity rows alone (they do not depend on the pose)."""
+    t1, t2, t3, t4, t5, t6 = th
+
+    def f(u: FloatArray, w: FloatArray) -> tuple[FloatArray, FloatArray]:
+        return (t3 * w * w - t4 * u + uc) / t1 + du, (-t5 * u * w - t6 * w + wc) / t2 + dw
+
+    a_u, a_w = f(u, w)
+    b_u, b_w = f(u + 0.5 * dt * a_u, w + 0.5 * dt * a_w)
+    c_u, c_w = f(u + 0.5 * dt * b_u, w + 0.5 * dt * b_w)
+    d_u, d_w = f(u + dt * c_u, w + dt * c_w)
+    return (u + dt / 6 * (a_u + 2 * b_u + 2 * c_u + d_u),
+            w + dt / 6 * (a_w + 2 * b_w + 2 * c_w + d_w))

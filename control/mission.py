@@ -513,22 +513,42 @@ class MissionController:
         self.delay = 0
         self.eta_max = c.point_speed_max_mps
         self._window = np.linspace(-1.0, 1.0, 11)
+        self._tabulate()
 
-    def formation_heading(self, t: float) -> float:
+    def _heading_of(self, t: FloatArray) -> FloatArray:
         """The reference heading averaged over t +- heading_smoothing_s (the reference is known
         ahead, so the average has no lag: on a line or an arc it is the heading itself)."""
         h = self.m.controller.heading_smoothing_s
         if h <= 0:
-            return float(self.m.reference.sample(t).psi)
-        psi = np.unwrap(np.asarray(self.m.reference.sample(t + self._window * h).psi))
-        return float(math.remainder(float(np.mean(psi)), 2 * math.pi))
+            return np.asarray(self.m.reference.sample(t).psi, float)
+        psi = np.unwrap(np.asarray(self.m.reference.sample(t[:, None] + self._window * h).psi),
+                        axis=1)
+        return np.remainder(psi.mean(axis=1) + np.pi, 2 * np.pi) - np.pi
+
+    def _tabulate(self) -> None:
+        """The reference and the formation heading on a half-sample grid, computed once: the
+        control step asks for them at (k + delay) T0 and one sample later."""
+        step = self.m.t0_s / 2
+        self._grid_step = step
+        ts = np.arange(int(round(self.m.duration_s / step)) + 12) * step
+        ref = self.m.reference.sample(ts)
+        self._grid = (np.asarray(ref.x, float), np.asarray(ref.y, float), self._heading_of(ts))
+
+    def formation_heading(self, t: float) -> float:
+        return float(self._reference_at(t)[2])
+
+    def _reference_at(self, t: float) -> tuple[float, float, float]:
+        i = int(round(t / self._grid_step))
+        if 0 <= i < len(self._grid[0]) and abs(i * self._grid_step - t) < 1e-9:
+            return (float(self._grid[0][i]), float(self._grid[1][i]), float(self._grid[2][i]))
+        ref = self.m.reference.sample(t)
+        return (float(ref.x), float(ref.y), float(self._heading_of(np.array([t]))[0]))
 
     def desired(self, t: float, leader_psi: float | None = None) -> FloatArray:
-        ref = self.m.reference.sample(t)
-        heading = self.formation_heading(t)
+        x, y, heading = self._reference_at(t)
         if self.m.controller.heading_source == "leader" and leader_psi is not None:
             heading = leader_psi
-        return F.desired_formation((ref.x, ref.y), heading, self.m.shape_at(t))
+        return F.desired_formation((x, y), heading, self.m.shape_at(t))
 
     def _hold_goals(self) -> list[tuple[float, float, float] | None]:
         """Per sample k, the leader's goal pose while the reference is stopped: the pose the
