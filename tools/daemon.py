@@ -1,0 +1,563 @@
+"""``p3dx daemon CONFIG.yaml``: one robot's part of the fleet, on the robot's own computer.
+
+It connects the robot (the URL in the config), joins the fleet's Zenoh network, publishes the
+robot's state on every SIP (10 Hz) on ``p3dx/<fleet>/<robot>/state`` with a liveliness token
+``p3dx/<fleet>/<robot>/alive``, and obeys ``p3dx/<fleet>/mission`` (start, stop, formation,
+e-stop). In a mission it runs its role on its own SIPs: the leader follows the reference, a
+follower the decentralised formation law on its own state and the leader's state aligned to
+its SIP time. The network supplies only leader states and mission control: the commands are
+this daemon's own, clamped to the robot's limits (and the config's). SIGTERM or SIGINT stops
+the robot and closes the link (stop, ENABLE 0, CLOSE). Everything is logged to MCAP if the
+config names a log.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import math
+import queue
+import signal
+import sys
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from p3dx.tools.cli import ToolError
+
+log = logging.getLogger("p3dx.daemon")
+
+_RUNNING_MODES = ("waiting", "track", "posture")
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("config", help="daemon config YAML (see fixtures/fleet/*.yaml)")
+    p.add_argument("--log", metavar="FILE.mcap", help="MCAP log (overrides the config's log)")
+    p.add_argument("--quiet", action="store_true", help="no event lines on stderr")
+
+
+def log_path(template: str, robot: str, now: float | None = None) -> str:
+    """``{robot}`` and ``{time}`` (YYYYmmdd-HHMMSS) in a log path."""
+    stamp = time.strftime("%Y%m%d-%H%M%S", time.localtime(now))
+    return template.replace("{robot}", robot).replace("{time}", stamp)
+
+
+@dataclass
+class _Leader:
+    name: str
+    tracker: Any
+    subs: list[Any]
+
+
+class Daemon:
+    """The robot, the bus and the role, wired together (see the module doc).
+
+    Threads: the robot's reader thread runs `on_sip` (the control step and the state
+    publication); Zenoh's threads run the message handlers (stop and e-stop act at once); a
+    worker thread parses missions and builds controllers, so neither of the others waits for
+    that. One lock orders commands: nothing commands the robot after an e-stop.
+    """
+
+    def __init__(self, cfg: Any, *, log_file: str | None = None,
+                 echo: Callable[[str], None] | None = None) -> None:
+        self.cfg = cfg
+        self.name = cfg.robot
+        self.echo = echo
+        self.robot: Any = None
+        self.bus: Any = None
+        self.writer: Any = None
+        self._log_file = log_file
+        self._lock = threading.RLock()
+        self._work: queue.Queue[tuple[str, Any] | None] = queue.Queue()
+        self._worker: threading.Thread | None = None
+        self.role: Any = None
+        self.mission_id: str | None = None
+        self.mission_data: Any = None
+        self.mode = "idle"
+        self.estopped = False
+        self.leader: _Leader | None = None
+        self.last_cmd = (0.0, 0.0)
+        self.last_k: int | None = None
+        self.last_err: float | None = None
+        self._seq = 0
+        self._event_seq = 0
+        self._last_sip_wall: float | None = None
+        self._a = 0.2
+        self.v_max = self.w_max = 0.0
+        self.accel: tuple[float, float] | None = None
+        from p3dx.fleet import Counters
+
+        self.counters = Counters()
+        self._closed = False
+
+    # -- life cycle -------------------------------------------------------------------------
+
+    def start(self) -> None:
+        from p3dx import fleet as FL
+        from p3dx.driver import ConnectError
+        from p3dx.link import Robot
+
+        cfg = self.cfg
+        if self._log_file:
+            from p3dx.log import LogWriter
+
+            self.writer = LogWriter(self._log_file)
+        try:
+            self.robot = Robot.connect(cfg.url, params=cfg.params, log=self.writer,
+                                       name=self.name, initial_pose=cfg.pose or (0.0, 0.0, 0.0))
+        except ConnectError as exc:
+            raise ToolError(str(exc)) from None
+        robot = self.robot
+        lim = robot.limits
+        # eq. (23) assumes a command acts at once: open the firmware's ramps fully (as p3dx run).
+        robot.set_limits(trans_accel=lim.trans_accel_top_mps2,
+                         trans_decel=lim.trans_accel_top_mps2,
+                         rot_accel=lim.rot_accel_top_radps2, rot_decel=lim.rot_accel_top_radps2)
+        self._a = robot.params.a_m
+        self.v_max = min(lim.trans_vel_max_mps, cfg.v_max_mps or math.inf)
+        self.w_max = min(lim.rot_vel_max_radps, cfg.w_max_radps or math.inf)
+        self.accel = (lim.trans_accel_top_mps2, lim.rot_accel_top_radps2)
+        try:
+            self.bus = FL.Bus(cfg.fleet, cfg.bus)
+        except Exception as exc:  # zenoh.ZError: an endpoint in use, a bad locator …
+            raise ToolError(f"zenoh: {exc}") from None
+        self._worker = threading.Thread(target=self._run_worker, name="p3dx-daemon-worker",
+                                        daemon=True)
+        self._worker.start()
+        self.bus.subscribe(FL.mission_key(cfg.fleet), self.on_control)
+        self.bus.declare_alive(self.name)
+        robot.on_event(self._on_robot_event)
+        robot.on_state(self.on_sip)
+
+    def close(self) -> None:
+        """Stop the robot, close the link (stop, ENABLE 0, CLOSE), leave the bus."""
+        if self._closed:
+            return
+        self._closed = True
+        with self._lock:
+            self.role = None
+            self.mode = "stopped"
+        if self.robot is not None:
+            self.robot.stop()
+        if self.bus is not None:
+            try:
+                self.event("info", "daemon stopping")
+            finally:
+                self.bus.close()
+        self._work.put(None)
+        if self.robot is not None:
+            self.robot.close()
+        if self._worker is not None:
+            self._worker.join(2.0)
+        if self.writer is not None:
+            self.writer.close()
+
+    # -- output -----------------------------------------------------------------------------
+
+    def event(self, level: str, text: str, ref: str | None = None) -> None:
+        from p3dx import fleet as FL
+
+        now = time.time()
+        if self.echo is not None:
+            self.echo(f"{self.name}: {level}: {text}")
+        self._log("/fleet/event", now, {"robot": self.name, "level": level, "text": text,
+                                        "ref": ref}, "p3dx.MissionEvent")
+        if self.bus is None:
+            return
+        self._event_seq += 1
+        msg = FL.EventMsg(self.name, now, self._event_seq, level, text[:FL.MAX_TEXT], ref)
+        try:
+            self.bus.publish(FL.event_key(self.cfg.fleet, self.name), FL.encode(msg))
+        except Exception:  # noqa: BLE001 - the bus closing under us
+            log.debug("event not published", exc_info=True)
+
+    def _log(self, topic: str, t: float, obj: dict[str, Any], schema: str) -> None:
+        if self.writer is None:
+            return
+        try:
+            self.writer.message(topic, t, obj, schema)
+        except Exception:  # noqa: BLE001 - a failing log must not stop the robot
+            log.exception("log write failed")
+
+    def _reject(self, err: Any, key: str, size: int) -> None:
+        self.counters.reject(err)
+        self._log("/fleet/rejected", time.time(),
+                  {"robot": self.name, "reason": err.reason, "text": err.text, "key": key,
+                   "bytes": size}, "p3dx.Event")
+
+    # -- the control step (robot reader thread) ---------------------------------------------
+
+    def on_sip(self, st: Any) -> None:
+        try:
+            self._on_sip(st)
+        except Exception:
+            # A bug must not leave the robot driving on its last command.
+            log.exception("control step failed; stopping the robot")
+            with self._lock:
+                self.role = None
+                self.mode = "stopped"
+            self.robot.stop()
+            self.event("error", "control step failed; robot stopped (see the daemon's log)")
+
+    def _on_sip(self, st: Any) -> None:
+        from p3dx import fleet as FL
+        from p3dx.fleet_run import _offset
+
+        wall_offset = time.time() - time.monotonic()
+        t_sip = st.t + wall_offset
+        self._last_sip_wall = t_sip
+        own = _offset(st, self._a)
+        decision = None
+        leader_name = None
+        t_use = None
+        with self._lock:
+            role = self.role
+            if role is not None and not self.estopped:
+                aligned = None
+                if not role.is_leader and self.leader is not None:
+                    aligned = self.leader.tracker.aligned(t_sip)
+                    leader_name = self.leader.name
+                was = self.mode
+                t_use = time.time()
+                decision = role.step(t_sip, own, aligned)
+                if decision.command is not None:
+                    self.robot.set_velocity(*decision.command)
+                    self.last_cmd = decision.command
+                if decision.mode != "skip":
+                    self.mode = decision.mode
+                    self.last_k = decision.k
+                    self.last_err = decision.err_m
+                if role.finished:
+                    self.role = None
+                    self.mode = "done"
+                mode_changed = (was, self.mode)
+            else:
+                mode_changed = (self.mode, self.mode)
+        t_cmd = self.robot.last_tx_time if decision and decision.command else None
+        # The state goes out right after the command: the followers get it at once.
+        self._seq += 1
+        msg = FL.StateMsg(
+            sender=self.name, t=time.time(), seq=self._seq, t_sip=t_sip, state=own,
+            a_m=self._a, mode=self.mode, cmd=self.last_cmd,
+            mission=self.mission_id, k=self.last_k,
+            t_s=None if self.role is None else t_sip - self.role.start_t, err_m=self.last_err,
+            rejected=self.counters.total_rejected, error=self.counters.last_error,
+            battery_v=st.battery_v)
+        payload = FL.encode(msg)
+        self.bus.publish(FL.state_key(self.cfg.fleet, self.name), payload)
+        self._after_step(msg, decision, st, t_cmd, t_use, mode_changed, leader_name)
+
+    def _after_step(self, msg: Any, decision: Any, st: Any, t_cmd: float | None,
+                    t_use: float | None, mode_changed: tuple[str, str],
+                    leader_name: str | None) -> None:
+        was, now_mode = mode_changed
+        if was != now_mode:
+            if now_mode == "leader-lost":
+                self.event("warning", f"leader {leader_name}: no fresh state for "
+                                      f"{self.cfg.leader_timeout_cycles:g} cycles; stopped")
+            elif was == "leader-lost" and now_mode in _RUNNING_MODES:
+                self.event("info", f"leader {leader_name}: fresh state again; resuming")
+            elif now_mode == "done":
+                self.event("info", f"mission {self.mission_id}: done; robot stopped")
+        if decision is None or decision.mode in ("skip", "waiting"):
+            return
+        if self.role is not None and self.role.needs_refill:
+            self._work.put(("refill", self.role))
+        if self.writer is None:
+            return
+        t = msg.t_sip
+        res = decision.result
+        lead = decision.leader
+        names = [self.name] if self.role is None or self.role.is_leader \
+            else [self.role.leader, self.name]
+        cycle: dict[str, Any] = {
+            "robot": self.name, "k": decision.k, "mode": decision.mode, "t_sip": t,
+            "sip_to_cmd_s": (t_cmd - st.t) if t_cmd is not None else None,
+            "step_s": decision.step_s,
+            "t_use": t_use,  # wall time the leader state was read for the step
+            "leader": None if lead is None else {
+                "t_sip": lead.sample.t_sip, "t_pub": lead.sample.t_pub,
+                "t_rx": lead.sample.t_rx, "age_s": lead.age_s, "state": lead.state},
+        }
+        self._log(f"/{self.name}/fleet/cycle", t, cycle, "p3dx.FleetCycle")
+        if decision.command is not None:
+            self._log(f"/{self.name}/command", t,
+                      {"uc_mps": decision.command[0], "wc_radps": decision.command[1]},
+                      "p3dx.Command")
+        if res is not None:
+            measured = [list(lead.state), list(msg.state)] if lead is not None \
+                else [list(msg.state)]
+            self._log("/mission/formation", t, {
+                "k": decision.k, "t_s": t - self.role.start_t if self.role else None,
+                "names": names, "robot": self.name, "mission": self.mission_id,
+                "xy": [m[:2] for m in measured], "psi": [m[2] for m in measured],
+                "measured": measured, "xi_d": res.xi_d, "z": res.z, "zd": res.zd,
+                "mode": res.mode,
+            }, "p3dx.Formation")
+
+    def _on_robot_event(self, ev: Any) -> None:
+        from p3dx.driver import CommandTimeout, Lost, Reconnected
+
+        if isinstance(ev, Lost):
+            self.event("warning", f"robot link lost: {ev.reason}")
+        elif isinstance(ev, Reconnected):
+            self.event("info", "robot link back")
+        elif isinstance(ev, CommandTimeout):
+            pass  # the driver's own safety stop while idle: expected between missions
+
+    # -- the network (Zenoh threads) --------------------------------------------------------
+
+    def on_control(self, payload: bytes, key: str, t_rx: float) -> None:
+        from p3dx import fleet as FL
+
+        try:
+            msg = FL.decode(payload, FL.MAX_CONTROL_BYTES)
+            if isinstance(msg, FL.StateMsg | FL.EventMsg):
+                raise FL.MessageError("schema", f"a {msg.type} message on the mission key")
+            FL.check_fresh(msg, t_rx, max_skew_s=self.cfg.max_clock_skew_s)
+        except FL.MessageError as err:
+            self._reject(err, key, len(payload))
+            return
+        ref = f"{msg.type}:{msg.sender}:{msg.seq}"
+        record = {"robot": self.name, "type": msg.type, "sender": msg.sender, "t": msg.t,
+                  "seq": msg.seq, "t_rx": t_rx}
+        if isinstance(msg, FL.EStopMsg):
+            self.estop(msg.reason or f"from {msg.sender}", ref)
+        elif isinstance(msg, FL.StopMsg):
+            if msg.id is None or msg.id == self.mission_id:
+                self.stop(msg.reason or f"from {msg.sender}", ref)
+            else:
+                self.event("info", f"stop for mission {msg.id}: not running it", ref)
+        else:
+            self._work.put((msg.type, (msg, ref)))
+        if isinstance(msg, FL.StartMsg):
+            record.update(id=msg.id, start_t=msg.start_t, source=msg.source,
+                          mission_yaml=msg.mission_yaml)
+        elif isinstance(msg, FL.FormationMsg):
+            record.update(id=msg.id, t_s=msg.t_s, shape=msg.shape, blend_s=msg.blend_s)
+        self._log("/fleet/control", t_rx, record, "p3dx.MissionEvent")
+
+    def estop(self, reason: str, ref: str | None = None) -> None:
+        with self._lock:
+            self.estopped = True
+            self.role = None
+            self.mode = "estop"
+            self.last_cmd = (0.0, 0.0)
+            self.robot.e_stop()
+        self.event("warning", f"E-STOP ({reason})", ref)
+
+    def stop(self, reason: str, ref: str | None = None) -> None:
+        with self._lock:
+            running = self.role is not None
+            self.role = None
+            if self.mode != "estop":
+                self.mode = "stopped"
+            self.last_cmd = (0.0, 0.0)
+            self.robot.stop()
+        self.event("info", f"stopped ({reason})" if running else f"stop ({reason}): idle", ref)
+
+    def _on_leader_state(self, payload: bytes, key: str, t_rx: float) -> None:
+        from p3dx import fleet as FL
+
+        leader = self.leader
+        if leader is None:
+            return
+        try:
+            msg = FL.decode(payload, FL.MAX_STATE_BYTES)
+            if not isinstance(msg, FL.StateMsg):
+                raise FL.MessageError("schema", f"a {msg.type} message on a state key")
+            if msg.sender != FL.robot_of_key(key):
+                raise FL.MessageError("sender", f"state from {msg.sender} on {key}")
+            FL.check_fresh(msg, t_rx, max_skew_s=self.cfg.max_clock_skew_s)
+            if msg.t_sip > t_rx + self.cfg.max_clock_skew_s:
+                raise FL.MessageError("clock", "leader state measured in the future")
+        except FL.MessageError as err:
+            self._reject(err, key, len(payload))
+            return
+        # Only a leader running this mission gives usable state; anything else ages out and
+        # the follower stops (a leader stopped, e-stopped or on another mission).
+        if msg.mission != self.mission_id or msg.mode not in _RUNNING_MODES:
+            return
+        leader.tracker.update(FL.LeaderSample(msg.t_sip, msg.state, msg.a_m, msg.t, t_rx))
+
+    def _on_leader_alive(self, robot: str, alive: bool) -> None:
+        leader = self.leader
+        if leader is None or robot != leader.name:
+            return
+        leader.tracker.set_alive(alive)
+        if alive:
+            return
+        # The leader's session is gone (its process died or its link broke): stop now
+        # rather than at the next SIP.
+        with self._lock:
+            if self.role is not None and not self.role.is_leader and not self.estopped:
+                self.robot.stop()
+                self.last_cmd = (0.0, 0.0)
+        self.event("warning", f"leader {robot}: liveliness token gone")
+
+    # -- missions (worker thread) -----------------------------------------------------------
+
+    def _run_worker(self) -> None:
+        while True:
+            item = self._work.get()
+            if item is None:
+                return
+            kind, arg = item
+            try:
+                if kind == "start":
+                    self._start_mission(*arg)
+                elif kind == "formation":
+                    self._change_formation(*arg)
+                elif kind == "refill":
+                    arg.refill()
+            except Exception as exc:  # noqa: BLE001 - report, keep serving
+                log.exception("%s failed", kind)
+                self.event("error", f"{kind} failed: {exc}")
+
+    def _start_mission(self, msg: Any, ref: str) -> None:
+        from p3dx import fleet as FL
+        from p3dx.control.mission import MissionError
+        from p3dx.fleet_run import axle_start
+
+        now = time.time()
+        if msg.id == self.mission_id and self.role is not None:
+            self.event("info", f"mission {msg.id}: already running", ref)
+            return
+        if msg.start_t < now - 0.5:
+            self.counters.reject("mission", f"start time of {msg.id} passed "
+                                            f"{now - msg.start_t:.1f} s ago")
+            self.event("error", f"mission {msg.id}: start time already passed", ref)
+            return
+        if msg.start_t > now + self.cfg.max_start_ahead_s:
+            self.counters.reject("mission", f"start of {msg.id} too far ahead")
+            self.event("error", f"mission {msg.id}: start more than "
+                                f"{self.cfg.max_start_ahead_s:g} s ahead", ref)
+            return
+        source = f"mission {msg.id} from {msg.sender}"
+        try:
+            data = FL.mission_data(msg.mission_yaml, source)
+            mission = FL.mission_from_text(msg.mission_yaml, source,
+                                           max_duration_s=self.cfg.max_mission_s)
+        except MissionError as exc:
+            self.counters.reject("mission", str(exc))
+            self.event("error", f"rejected: {exc}", ref)
+            return
+        names = [r.name for r in mission.robots]
+        if self.role is not None:
+            self.stop(f"new mission {msg.id}")  # a new mission replaces whatever runs
+        if self.name not in names:
+            with self._lock:
+                self.mission_id = msg.id
+                self.mode = "idle"
+            self.event("info", f"mission {msg.id}: this robot is not in it; idle", ref)
+            return
+        index = names.index(self.name)
+        robot = self.robot
+        if self.cfg.pose is None:
+            # No fleet frame of its own: the robot stands at its start in this mission.
+            robot.reset_odometry(axle_start(mission.robots[index].start, self._a))
+        robot.enable_motors()
+        last = self._last_sip_wall or now
+        phase = (last - msg.start_t) % mission.t0_s
+        role = FL.FormationRole(
+            mission, index, start_t=msg.start_t, phase_s=phase, theta=robot.params.theta,
+            a=self._a, v_max=self.v_max, w_max=self.w_max, accel=self.accel, mission_id=msg.id)
+        self._follow(None if index == 0 else names[0], mission)
+        with self._lock:
+            self.role = role
+            self.mission_id = msg.id
+            self.mission_data = data
+            self.estopped = False
+            self.mode = "waiting"
+            self.last_k = None
+            self.last_err = None
+        what = "leader" if index == 0 else f"follower {index} of {names[0]}"
+        self.event("info", f"mission {msg.id} ({mission.name}, {mission.duration_s:g} s): "
+                           f"{what}; starts in {msg.start_t - time.time():.2f} s", ref)
+
+    def _follow(self, leader: str | None, mission: Any) -> None:
+        from p3dx import fleet as FL
+
+        old, self.leader = self.leader, None
+        if old is not None:
+            for sub in old.subs:
+                self.bus.unsubscribe(sub)
+        if leader is None:
+            return
+        tracker = FL.LeaderTracker(self.cfg.leader_timeout_cycles * mission.t0_s)
+        self.leader = _Leader(leader, tracker, [])
+        self.leader.subs.append(self.bus.subscribe(FL.state_key(self.cfg.fleet, leader),
+                                                   self._on_leader_state))
+        self.leader.subs.append(self.bus.watch_alive(leader, self._on_leader_alive))
+
+    def _change_formation(self, msg: Any, ref: str) -> None:
+        from p3dx import fleet as FL
+        from p3dx.control.mission import MissionError
+
+        role = self.role
+        if role is None or msg.id != self.mission_id:
+            self.event("info", f"formation change for mission {msg.id}: not running it", ref)
+            return
+        now_s = time.time() - role.start_t
+        if msg.t_s < now_s:
+            self.counters.reject("mission", f"formation change at {msg.t_s:g} s: passed")
+            self.event("error", f"formation change at t = {msg.t_s:g} s: mission time is "
+                                f"already {now_s:.1f} s", ref)
+            return
+        try:
+            data, mission = FL.apply_formation_change(self.mission_data, msg,
+                                                      f"formation change from {msg.sender}")
+        except MissionError as exc:
+            self.counters.reject("mission", str(exc))
+            self.event("error", f"rejected: {exc}", ref)
+            return
+        with self._lock:
+            if self.role is role:
+                role.change_formation(mission)
+                self.mission_data = data
+        self.event("info", f"formation change at t = {msg.t_s:g} s (blend {msg.blend_s:g} s)",
+                   ref)
+
+
+def run(args: argparse.Namespace) -> int:
+    from p3dx.tools.extras import require
+
+    require("zenoh", "fleet")
+    from p3dx.fleet import ConfigError, load_daemon_config
+
+    try:
+        cfg = load_daemon_config(args.config)
+    except ConfigError as exc:
+        raise ToolError(str(exc)) from None
+    log_file = args.log or (log_path(cfg.log, cfg.robot) if cfg.log else None)
+    if log_file:
+        Path(log_file).parent.mkdir(parents=True, exist_ok=True)
+    stop = threading.Event()
+
+    def on_signal(signum: int, frame: Any) -> None:
+        stop.set()
+
+    previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGTERM, signal.SIGINT)}
+    logging.basicConfig(level=logging.WARNING, format="%(name)s: %(message)s")
+
+    def echo(line: str) -> None:
+        print(line, file=sys.stderr, flush=True)
+
+    daemon = Daemon(cfg, log_file=log_file, echo=None if args.quiet else echo)
+    try:
+        daemon.start()
+        print(f"robot {cfg.robot} of fleet {cfg.fleet} on {cfg.url}; zenoh {cfg.bus.mode}, "
+              f"listen {', '.join(cfg.bus.listen) or '-'}, connect "
+              f"{', '.join(cfg.bus.connect) or '-'}"
+              + (f"; log {log_file}" if log_file else ""), flush=True)
+        print("ready", flush=True)
+        while not stop.wait(0.5):
+            pass
+    finally:
+        daemon.close()
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+    return 0

@@ -1,0 +1,413 @@
+"""``p3dx fleet``: start, stop or e-stop a mission on a fleet of daemons, and watch it.
+
+    p3dx fleet --fleet demo --connect tcp/127.0.0.1:7447 start MISSION.yaml
+    p3dx fleet --config fixtures/fleet/r1.yaml stop
+    p3dx fleet --config fleet.yaml estop
+    p3dx fleet --config fleet.yaml status
+    p3dx fleet --config fleet.yaml formation "{column: {spacing_m: 0.8}}" --in 2
+
+``start`` sends the mission YAML text itself with a start time slightly in the future (so that
+all daemons start together), then shows every robot's state and events live until the
+mission ends (Ctrl-C sends stop; ``--detach`` returns at once). ``--config`` takes a fleet
+file (``fleet`` and ``zenoh`` sections) or any daemon config (this program then connects to
+that daemon's listen endpoints). Every control message is re-sent until each robot that should
+act on it acknowledged it (the daemons answer with an event), for at most ``--timeout`` s.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import socket
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from p3dx.tools.cli import ToolError
+
+_END_MODES = ("done", "stopped", "estop", "idle")
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--config", metavar="FILE",
+                   help="fleet YAML (fleet, zenoh) or a daemon config to reach the fleet by")
+    p.add_argument("--fleet", help="fleet name (overrides the config's)")
+    p.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
+                   help="Zenoh endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeat)")
+    p.add_argument("--listen", action="append", default=[], metavar="ENDPOINT",
+                   help="Zenoh endpoint to listen on (default none)")
+    p.add_argument("--scouting", action="store_true", help="multicast scouting on")
+    p.add_argument("--timeout", type=float, default=2.0, metavar="S",
+                   help="wait this long for the robots to be seen and to acknowledge")
+    sub = p.add_subparsers(dest="action", metavar="ACTION", required=True)
+    s = sub.add_parser("start", help="send a mission and watch it")
+    s.add_argument("mission", help="mission YAML")
+    s.add_argument("--in", dest="delay", type=float, default=2.0, metavar="S",
+                   help="start the mission S seconds from now (default 2)")
+    s.add_argument("--duration", type=float, metavar="S", help="cut the mission to S seconds")
+    s.add_argument("--detach", action="store_true", help="send and return; do not watch")
+    s.add_argument("--force", action="store_true",
+                   help="start even if some of the mission's robots are not seen")
+    sub.add_parser("stop", help="stop the mission (robots stop, motors stay on)")
+    sub.add_parser("estop", help="emergency stop every robot (E_STOP at the maximum deceleration)")
+    st = sub.add_parser("status", help="show every robot's state and events live")
+    st.add_argument("--once", action="store_true", help="print one table and return")
+    f = sub.add_parser("formation", help="change the formation of the running mission")
+    f.add_argument("shape", help="a mission-file shape, e.g. \"{column: {spacing_m: 0.8}}\"")
+    f.add_argument("--in", dest="delay", type=float, default=1.0, metavar="S",
+                   help="change S seconds from now (default 1)")
+    f.add_argument("--blend", type=float, default=4.0, metavar="S",
+                   help="blend to the new shape over S seconds (default 4)")
+
+
+def _sender() -> str:
+    host = "".join(c if c.isalnum() or c in "-_" else "-" for c in socket.gethostname())
+    return f"cli-{host[:40]}-{os.getpid()}"
+
+
+def resolve(args: argparse.Namespace) -> tuple[str, Any]:
+    """Fleet name and BusConfig from --config and the options."""
+    from p3dx.fleet import BusConfig, ConfigError, parse_bus_config, parse_daemon_config
+
+    fleet = None
+    bus = BusConfig()
+    if args.config:
+        path = Path(args.config)
+        try:
+            data = yaml.safe_load(path.read_text())
+        except OSError as exc:
+            raise ToolError(f"{path}: cannot read ({exc.strerror})") from None
+        except yaml.YAMLError as exc:
+            raise ToolError(f"{path}: not valid YAML ({getattr(exc, 'problem', exc)})") from None
+        try:
+            if isinstance(data, dict) and "robot" in data:
+                d = parse_daemon_config(data, str(path), path.parent)
+                fleet = d.fleet
+                bus = BusConfig((), d.bus.listen + d.bus.connect, "peer",
+                                d.bus.multicast_scouting)
+            else:
+                if not isinstance(data, dict) or set(data) - {"fleet", "zenoh"}:
+                    raise ToolError(f"{path}: expected a mapping with fleet and zenoh "
+                                    "(or a daemon config)")
+                fleet = data.get("fleet")
+                bus = parse_bus_config(data.get("zenoh"), str(path))
+        except ConfigError as exc:
+            raise ToolError(str(exc)) from None
+    fleet = args.fleet or fleet
+    if not fleet:
+        raise ToolError("no fleet name: give --fleet NAME or --config FILE")
+    from p3dx.fleet import NAME_RE
+
+    if not NAME_RE.fullmatch(fleet):
+        raise ToolError(f"--fleet {fleet!r}: expected letters, digits, _ and -")
+    try:
+        extra_connect = parse_bus_config({"connect": args.connect}, "--connect").connect
+        extra_listen = parse_bus_config({"listen": args.listen}, "--listen").listen
+    except ConfigError as exc:
+        raise ToolError(str(exc).replace("--connect: zenoh.", "").replace("--listen: zenoh.",
+                                                                          "")) from None
+    connect = extra_connect or bus.connect or ("tcp/127.0.0.1:7447",)
+    listen = extra_listen or bus.listen
+    return fleet, BusConfig(tuple(listen), tuple(connect), "peer",
+                            args.scouting or bus.multicast_scouting)
+
+
+class Watcher:
+    """The fleet as seen from here: latest state per robot, events, acknowledgements."""
+
+    def __init__(self, bus: Any, fleet: str, out: Any = sys.stdout) -> None:
+        from p3dx import fleet as FL
+
+        self.FL = FL
+        self.bus = bus
+        self.fleet = fleet
+        self.out = out
+        self.states: dict[str, Any] = {}
+        self.alive: set[str] = set()
+        self.acks: dict[str, set[str]] = {}
+        self.events: list[tuple[str, str, str]] = []
+        self.rejected = 0
+        self.lock = threading.Lock()
+        self.changed = threading.Condition(self.lock)
+        bus.subscribe(f"p3dx/{fleet}/*/state", self._on_state)
+        bus.subscribe(f"p3dx/{fleet}/*/event", self._on_event)
+        bus.watch_alive("*", self._on_alive)
+
+    def _decode(self, payload: bytes, key: str) -> Any:
+        FL = self.FL
+        try:
+            msg = FL.decode(payload, FL.MAX_STATE_BYTES)
+            if msg.sender != FL.robot_of_key(key):
+                raise FL.MessageError("sender", f"{msg.sender} on {key}")
+            return msg
+        except FL.MessageError:
+            with self.lock:
+                self.rejected += 1
+            return None
+
+    def _on_state(self, payload: bytes, key: str, t_rx: float) -> None:
+        msg = self._decode(payload, key)
+        if isinstance(msg, self.FL.StateMsg):
+            with self.changed:
+                self.states[msg.sender] = msg
+                self.changed.notify_all()
+
+    def _on_event(self, payload: bytes, key: str, t_rx: float) -> None:
+        msg = self._decode(payload, key)
+        if not isinstance(msg, self.FL.EventMsg):
+            return
+        with self.changed:
+            self.events.append((msg.sender, msg.level, msg.text))
+            if msg.ref:
+                self.acks.setdefault(msg.ref, set()).add(msg.sender)
+            self.changed.notify_all()
+        print(f"  [{msg.sender}] {msg.level}: {msg.text}", file=self.out, flush=True)
+
+    def _on_alive(self, robot: str, alive: bool) -> None:
+        with self.changed:
+            if alive:
+                self.alive.add(robot)
+            else:
+                self.alive.discard(robot)
+            self.changed.notify_all()
+        if not alive:
+            print(f"  [{robot}] gone (liveliness token dropped)", file=self.out, flush=True)
+
+    def wait_for(self, robots: set[str], timeout: float) -> set[str]:
+        """Wait until every robot of ``robots`` is alive; returns those still missing."""
+        end = time.monotonic() + timeout
+        with self.changed:
+            while not robots <= self.alive:
+                left = end - time.monotonic()
+                if left <= 0:
+                    break
+                self.changed.wait(left)
+            return robots - self.alive
+
+    def settle(self, wait: float) -> None:
+        """Give the liveliness history and the first states up to ``wait`` s to arrive."""
+        end = time.monotonic() + wait
+        with self.changed:
+            while time.monotonic() < end and not (self.alive and self.alive <= set(self.states)):
+                self.changed.wait(max(0.0, end - time.monotonic()))
+
+    def send(self, msg: Any, robots: set[str], timeout: float) -> set[str]:
+        """Publish ``msg`` until each of ``robots`` acknowledged it; returns the silent ones."""
+        FL = self.FL
+        ref = f"{msg.type}:{msg.sender}:{msg.seq}"
+        payload = FL.encode(msg)
+        end = time.monotonic() + timeout
+        while True:
+            with self.changed:
+                missing = robots - self.acks.get(ref, set())
+            if not missing:
+                return missing
+            self.bus.publish(FL.mission_key(self.fleet), payload)
+            with self.changed:
+                self.changed.wait_for(lambda: robots <= self.acks.get(ref, set()), 0.1)
+                missing = robots - self.acks.get(ref, set())
+            if not missing or time.monotonic() >= end:
+                return missing
+
+    def table(self, names: list[str] | None = None) -> str:
+        with self.lock:
+            states = dict(self.states)
+            alive = set(self.alive)
+        names = names or sorted(set(states) | alive)
+        lines = [f"  {'robot':<8}{'mode':<12}{'k':>6}{'x m':>9}{'y m':>9}{'err mm':>9}"
+                 f"{'u m/s':>8}{'w deg/s':>9}{'rej':>5}  error"]
+        for name in names:
+            s = states.get(name)
+            if s is None:
+                lines.append(f"  {name:<8}{'(alive)' if name in alive else '(not seen)':<12}")
+                continue
+            err = "-" if s.err_m is None else f"{s.err_m * 1000:.1f}"
+            k = "-" if s.k is None else str(s.k)
+            age = time.time() - s.t
+            mode = s.mode if age < 1.0 else f"{s.mode}?{age:.0f}s"
+            lines.append(f"  {name:<8}{mode:<12}{k:>6}{s.state[0]:>9.3f}{s.state[1]:>9.3f}"
+                         f"{err:>9}{s.state[3]:>8.3f}{math.degrees(s.state[4]):>9.1f}"
+                         f"{s.rejected:>5}  {s.error or ''}")
+        return "\n".join(lines)
+
+
+def _open(args: argparse.Namespace) -> tuple[Any, Watcher, str]:
+    from p3dx.tools.extras import require
+
+    require("zenoh", "fleet")
+    from p3dx.fleet import Bus
+
+    fleet, bus_cfg = resolve(args)
+    try:
+        bus = Bus(fleet, bus_cfg)
+    except Exception as exc:  # zenoh.ZError
+        raise ToolError(f"zenoh: {exc}") from None
+    return bus, Watcher(bus, fleet), fleet
+
+
+def _watch(w: Watcher, names: list[str], until: float, mission_id: str | None) -> int:
+    """Print the table once a second until the mission is over; exit code."""
+    started = False
+    while time.time() < until:
+        time.sleep(1.0)
+        print(time.strftime("%H:%M:%S") + (f"  mission {mission_id}" if mission_id else ""),
+              flush=True)
+        print(w.table(names), flush=True)
+        with w.lock:
+            states = [w.states.get(n) for n in names]
+        ours = [s for s in states if s is not None and s.mission == mission_id]
+        if any(s.mode not in ("waiting", "idle") for s in ours):
+            started = True
+        if mission_id and started and len(ours) == len(names) \
+                and all(s.mode in _END_MODES for s in ours):
+            break
+    with w.lock:
+        final = [w.states.get(n) for n in names]
+    bad = [n for n, s in zip(names, final, strict=True) if s is None or s.mode != "done"]
+    if bad:
+        print(f"  not done: {', '.join(bad)}", flush=True)
+        return 1
+    print("  mission done", flush=True)
+    return 0
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.action == "start":
+        return _start(args)
+    bus, w, fleet = _open(args)
+    FL = w.FL
+    try:
+        sender = _sender()
+        if args.action in ("stop", "estop"):
+            cls = FL.EStopMsg if args.action == "estop" else FL.StopMsg
+            msg = cls(sender, time.time(), 1, reason=f"p3dx fleet {args.action}")
+            # At once to whoever hears it, then again until every robot seen answered.
+            w.bus.publish(FL.mission_key(fleet), FL.encode(msg))
+            w.settle(0.3)
+            robots = set(w.alive)
+            missing = w.send(msg, robots, args.timeout)
+            done = sorted(robots - missing)
+            print(f"{args.action}: acknowledged by {', '.join(done) or 'nobody'}"
+                  + (f"; no answer from {', '.join(sorted(missing))}" if missing else ""))
+            if not robots:
+                print(f"{args.action}: no robot of fleet {fleet} seen (sent anyway)")
+            return 1 if missing or not robots else 0
+        if args.action == "status":
+            w.settle(0.5)
+            if args.once:
+                print(w.table())
+                return 0
+            while True:
+                print(time.strftime("%H:%M:%S"), flush=True)
+                print(w.table(), flush=True)
+                time.sleep(1.0)
+        if args.action == "formation":
+            return _formation(args, w, sender)
+        raise ToolError(f"unknown action {args.action}")
+    except KeyboardInterrupt:
+        return 130
+    finally:
+        bus.close()
+
+
+def _running_mission(w: Watcher, timeout: float) -> tuple[str, list[Any]]:
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        with w.lock:
+            states = [s for s in w.states.values() if s.mode in ("track", "posture")
+                      and s.mission]
+        if states:
+            ids = {s.mission for s in states}
+            if len(ids) > 1:
+                raise ToolError(f"robots run different missions: {', '.join(sorted(ids))}")
+            return ids.pop(), states
+        time.sleep(0.05)
+    raise ToolError("no robot is running a mission")
+
+
+def _formation(args: argparse.Namespace, w: Watcher, sender: str) -> int:
+    FL = w.FL
+    try:
+        shape = yaml.safe_load(args.shape)
+    except yaml.YAMLError as exc:
+        raise ToolError(f"shape: not valid YAML ({getattr(exc, 'problem', exc)})") from None
+    if not isinstance(shape, dict):
+        raise ToolError("shape: expected a mapping such as {column: {spacing_m: 0.8}}")
+    mission_id, states = _running_mission(w, args.timeout)
+    # Mission time now, from a running robot's sample counter and SIP time.
+    s = states[0]
+    t_now = (s.t_s or 0.0) + (time.time() - s.t_sip)
+    t_s = round(t_now + args.delay, 3)
+    msg = FL.FormationMsg(sender, time.time(), 1, mission_id, t_s, shape, args.blend)
+    robots = {x.sender for x in states}
+    missing = w.send(msg, robots, args.timeout)
+    print(f"formation change at mission time {t_s:g} s sent to {', '.join(sorted(robots))}"
+          + (f"; no answer from {', '.join(sorted(missing))}" if missing else ""))
+    return 1 if missing else 0
+
+
+def _start(args: argparse.Namespace) -> int:
+    from p3dx.control.mission import MissionError, load_mission
+
+    path = Path(args.mission)
+    try:
+        mission = load_mission(path)
+        text = path.read_text()
+    except MissionError as exc:
+        raise ToolError(str(exc)) from None
+    if args.duration is not None:
+        if not args.duration > 0:
+            raise ToolError(f"--duration: expected seconds > 0, got {args.duration}")
+        data = yaml.safe_load(text)
+        data["duration_s"] = min(float(args.duration), mission.duration_s)
+        text = yaml.safe_dump(data, sort_keys=False)
+        mission = load_mission_text(text, str(path))
+    if not 0.2 <= args.delay <= 60:
+        raise ToolError(f"--in: expected 0.2 to 60 seconds, got {args.delay}")
+    names = [r.name for r in mission.robots]
+    bus, w, fleet = _open(args)
+    FL = w.FL
+    try:
+        missing = w.wait_for(set(names), args.timeout)
+        if missing and not args.force:
+            raise ToolError(f"robot(s) {', '.join(sorted(missing))} of the mission are not "
+                            f"seen on fleet {fleet} (daemons running? endpoints right?); "
+                            "--force starts anyway")
+        start_t = time.time() + args.delay
+        mission_id = f"{mission.name}-{int(start_t * 1000) % 10**9}"
+        msg = FL.StartMsg(_sender(), time.time(), 1, mission_id, start_t, text, path.name)
+        silent = w.send(msg, set(names) - missing, args.timeout)
+        print(f"mission {mission_id} ({mission.name}, {mission.duration_s:g} s, robots "
+              f"{', '.join(names)}) starts at {time.strftime('%H:%M:%S', time.localtime(start_t))}"
+              + (f"; no answer from {', '.join(sorted(silent))}" if silent else ""), flush=True)
+        with w.lock:
+            errors = [(r, t) for r, lvl, t in w.events if lvl == "error" and r in names]
+        if errors:
+            for robot, text_ in errors:
+                print(f"  [{robot}] {text_}")
+        if args.detach:
+            return 1 if silent or errors else 0
+        try:
+            return _watch(w, names, start_t + mission.duration_s + 5.0, mission_id)
+        except KeyboardInterrupt:
+            stop = FL.StopMsg(_sender(), time.time(), 2, mission_id, "Ctrl-C in p3dx fleet start")
+            w.send(stop, set(names), 1.0)
+            print("  stopped (Ctrl-C)")
+            return 130
+    finally:
+        bus.close()
+
+
+def load_mission_text(text: str, source: str) -> Any:
+    from p3dx.control.mission import MissionError
+    from p3dx.fleet import mission_from_text
+
+    try:
+        return mission_from_text(text, source)
+    except MissionError as exc:
+        raise ToolError(str(exc)) from None
