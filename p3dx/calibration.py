@@ -72,13 +72,17 @@ __all__ = [
     "SafetyError",
     "Segment",
     "Validation",
+    "CircleDesign",
     "calibrate",
     "calibrated_params",
+    "circle_segment",
     "format_report",
     "parse_space",
     "plan_excitation",
     "predict_path",
+    "preliminary_theta",
     "recording_from_log",
+    "replan_circles",
     "shaped_setpoints",
     "simulate_velocities",
     "theta_errors",
@@ -505,6 +509,7 @@ class Segment:
     uc: FloatArray
     wc: FloatArray
     start: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    circle: CircleDesign | None = None  # held circles: re-planned once theta is roughly known
 
     def __post_init__(self) -> None:
         if len(self.uc) != len(self.wc) or len(self.uc) == 0:
@@ -518,7 +523,8 @@ class Segment:
         """Translational commands times ``su``, rotational times ``sw``; the start offset
         scales with the translation (it is planned in proportion to the path's size)."""
         x, y, yaw = self.start
-        return Segment(self.name, self.kind, self.uc * su, self.wc * sw, (x * su, y * su, yaw))
+        return Segment(self.name, self.kind, self.uc * su, self.wc * sw, (x * su, y * su, yaw),
+                       self.circle)
 
 
 def _hold(levels: Sequence[float], hold_s: float | Sequence[float], dt: float) -> FloatArray:
@@ -567,15 +573,51 @@ def _random_steps(rng: np.random.Generator, duration: float, dt: float, u_amp: f
     return uc[:n], wc[:n]
 
 
-def _circles(u: float, w: float, turns: int, dt: float) -> tuple[FloatArray, FloatArray]:
-    """``turns`` full circles at forward speed ``u`` (backward if negative) and turn rate
-    ``w``. Held circles are the best source of theta5: u*w stays at its largest for many
-    samples, and its sign against w flips with the sign of u. Each direction is its own
-    segment: after a few turns the heading is wherever the true turn rate took it, and a
-    circle started from there would not be the one planned. Start the segment at
-    ``(0, -u/w, 0)``: the circle is then centred on the area's centre."""
-    n = round(turns * 2 * math.pi / abs(w) / dt)
-    return np.full(n, u), np.full(n, w)
+@dataclass(frozen=True)
+class CircleDesign:
+    """Held circles: ``turns`` full turns, forward or backward, left or right.
+
+    Held circles are the best source of theta5: u*w stays at its largest for many samples,
+    and its sign against w flips with the sign of u. The largest u*w the wheels allow is with
+    the inner wheel at rest (radius = half the axle). Each direction is its own segment: after
+    a few turns the heading is wherever the true turn rate took it, and a circle started from
+    there would not be the one planned.
+    """
+
+    forward: bool
+    left: bool
+    turns: int
+
+    @property
+    def label(self) -> str:
+        return (f"circles {'forward' if self.forward else 'backward'} "
+                f"{'left' if self.left else 'right'}")
+
+
+def circle_segment(design: CircleDesign, theta: Sequence[float], *, v_max: float,
+                   w_max: float, half_axle: float, dt: float) -> Segment:
+    """The commands that hold the robot of ``theta`` on circles of radius ``half_axle`` with
+    the outer wheel at 95 % of ``v_max`` (steady state of eq. 1's rows 4-5), commands within
+    80 % of the limits. The segment starts at ``(0, -u/w, 0)``: the circle is centred on the
+    area's centre."""
+    _, _, t3, t4, t5, t6 = (float(v) for v in theta)
+    su = 1.0 if design.forward else -1.0
+    sw = 1.0 if design.left else -1.0
+    u = 0.95 * v_max / 2.0
+    w = u / half_axle
+
+    def commands(u: float, w: float) -> tuple[float, float]:
+        return t4 * u - t3 * w * w, (t6 + t5 * u) * w
+
+    uc, wc = commands(su * u, sw * w)
+    k = min(1.0, 0.8 * v_max / abs(uc), 0.8 * w_max / abs(wc))
+    if k < 1.0:
+        u, w = u * k, w * k
+        uc, wc = commands(su * u, sw * w)
+    n = round(design.turns * 2 * math.pi / w / dt)
+    seg = _seg(design.label, "identify", np.full(n, uc), np.full(n, wc), dt,
+               start=(0.0, -(su * u) / (sw * w), 0.0))
+    return Segment(seg.name, seg.kind, seg.uc, seg.wc, seg.start, design)
 
 
 def nominal_segments(dt: float, *, quick: bool = False, seed: int = 1) -> list[Segment]:
@@ -607,12 +649,10 @@ def nominal_segments(dt: float, *, quick: bool = False, seed: int = 1) -> list[S
                          _chirp(2.0, 0.2, 1.5, 4.0, dt)])
     segs.append(_seg("drive steps and sweep", "identify", uc, _zeros(len(uc)), dt))
     segs.append(_seg("spin steps and sweep", "identify", _zeros(len(wc)), wc, dt))
-    for su in (1.0, -1.0):
-        for sw in (1.0, -1.0):
-            uc, wc = _circles(0.6 * su, 3.2 * sw, 5, dt)
-            segs.append(_seg(f"circles {'forward' if su > 0 else 'backward'} "
-                             f"{'left' if sw > 0 else 'right'}", "identify", uc, wc, dt,
-                             start=(0.0, -0.6 * su / (3.2 * sw), 0.0)))
+    for forward in (True, False):
+        for left in (True, False):
+            segs.append(circle_segment(CircleDesign(forward, left, 5), THETA_PAPER,
+                                       v_max=1.2, w_max=300 * _DEG, half_axle=0.1786, dt=dt))
     uc, wc = _random_steps(rng, 5.0, dt, 0.4, 2.5)
     segs.append(_seg("random steps", "identify", uc, wc, dt))
     uc, wc = _random_steps(rng, 6.0, dt, 0.4, 2.5)
@@ -656,6 +696,12 @@ class Plan:
     dt: float
     area: Area
     extent: tuple[float, float]  # largest |x|, |y| of the axle centre over all segments, m
+    theta: tuple[float, ...] = tuple(THETA_PAPER)
+    a: float = 0.2
+    v_max: float = 1.2
+    w_max: float = 300 * _DEG
+    half_axle: float = 0.1786
+    limits: RampLimits | None = None
 
     @property
     def open_loop_s(self) -> float:
@@ -670,13 +716,40 @@ class Plan:
         return sum(s.cycles for s in self.segments if s.kind == "validate") * self.dt
 
 
-def _planning_thetas(theta: Sequence[float]) -> list[FloatArray]:
-    """The robots a plan must keep inside the area: nominal theta; a livelier one (20 % less
-    inertia and damping: faster, and 25 % further for the same command); a wider-turning one
-    (theta4 20 % low, theta6 20 % high: circles 1.5 times the planned radius)."""
+def _planning_thetas(theta: Sequence[float], spread: float = 0.2) -> list[FloatArray]:
+    """The robots a plan must keep inside the area: theta; a livelier one (``spread`` less
+    inertia and damping: faster, and further for the same command); a wider-turning one
+    (theta4 ``spread`` low, theta6 as much high: circles 1.5 times the planned radius at
+    20 %)."""
     th = np.asarray(theta, dtype=float)
-    return [th, th * np.array([0.8, 0.8, 1.0, 0.8, 1.0, 0.8]),
-            th * np.array([1.0, 1.0, 1.0, 0.8, 1.0, 1.2])]
+    lo, hi = 1.0 - spread, 1.0 + spread
+    return [th, th * np.array([lo, lo, 1.0, lo, 1.0, lo]),
+            th * np.array([1.0, 1.0, 1.0, lo, 1.0, hi])]
+
+
+def _fit_to_area(seg: Segment, thetas: Sequence[FloatArray], *, area: Area, a: float,
+                 dt: float, v_max: float, w_max: float, half_axle: float,
+                 limits: RampLimits) -> tuple[Segment, float, float] | None:
+    """``seg`` within the limits, its translation scaled by 0.85 until every theta's path
+    stays in ``area.plan_half`` (down to a quarter); None if it cannot fit. The wheel limit
+    is checked on the commands, except for circles, which `circle_segment` designed for the
+    wheels' actual speeds."""
+    hx, hy = area.plan_half
+    sw = min(1.0, 0.8 * w_max / max(1e-9, float(np.max(np.abs(seg.wc)))))
+    su = 1.0
+    moving = np.abs(seg.uc) > 1e-9
+    if seg.circle is None and moving.any():
+        room = 0.95 * v_max - half_axle * np.abs(seg.wc * sw)
+        su = min(1.0, float(np.min(room[moving] / np.abs(seg.uc[moving]))))
+    while su >= 0.25:
+        cand = seg.scaled(su, sw)
+        paths = [predict_path(cand, th, a, dt, limits) for th in thetas]
+        mx = max(float(np.max(np.abs(p[:, 0]))) for p in paths)
+        my = max(float(np.max(np.abs(p[:, 1]))) for p in paths)
+        if mx <= hx and my <= hy:
+            return cand, mx, my
+        su *= 0.85
+    return None
 
 
 def plan_excitation(area: Area, *, theta: Sequence[float] = THETA_PAPER, a: float = 0.2,
@@ -685,41 +758,79 @@ def plan_excitation(area: Area, *, theta: Sequence[float] = THETA_PAPER, a: floa
                     quick: bool = False, seed: int = 1) -> Plan:
     """Scale the nominal excitation to ``area`` and the robot's limits.
 
-    Every segment is simulated (``predict_path``) at the nominal and a livelier theta; while
-    its path leaves ``area.plan_half``, its translational commands are scaled by 0.85 (down to
-    a quarter; a segment that still does not fit is left out). Commands are kept within 80 %
-    of ``w_max`` and, wheel by wheel (``|uc| + half_axle*|wc|``), within 95 % of ``v_max``:
-    the firmware limits u and w separately, but a wheel is no faster than the robot.
+    Every segment is simulated (`predict_path`) at theta and at livelier and wider-turning
+    robots (`_planning_thetas`); while a path leaves ``area.plan_half``, the segment's
+    translational commands are scaled by 0.85 (down to a quarter; a segment that still does
+    not fit is left out). Commands are kept within 80 % of ``w_max`` and, wheel by wheel
+    (``|uc| + half_axle*|wc|``), within 95 % of ``v_max``: the firmware limits u and w
+    separately, but a wheel is no faster than the robot. The circles are planned for theta
+    here; `ExcitationRunner` plans them again from the first segments' data.
     """
     if limits is None:
         limits = RampLimits(2.0, 2.0, 300 * _DEG, 300 * _DEG, 2.0, 300 * _DEG, v_max, w_max,
                             v_max, w_max)
-    hx, hy = area.plan_half
     thetas = _planning_thetas(theta)
     out: list[Segment] = []
     ex = ey = 0.0
     for seg in nominal_segments(dt, quick=quick, seed=seed):
-        sw = min(1.0, 0.8 * w_max / max(1e-9, float(np.max(np.abs(seg.wc)))))
-        room = 0.95 * v_max - half_axle * np.abs(seg.wc * sw)
-        moving = np.abs(seg.uc) > 1e-9
-        su = min(1.0, float(np.min(room[moving] / np.abs(seg.uc[moving])))) if moving.any() \
-            else 1.0
-        if su <= 0:
-            continue
-        while su >= 0.25:
-            cand = seg.scaled(su, sw)
-            paths = [predict_path(cand, th, a, dt, limits) for th in thetas]
-            mx = max(float(np.max(np.abs(p[:, 0]))) for p in paths)
-            my = max(float(np.max(np.abs(p[:, 1]))) for p in paths)
-            if mx <= hx and my <= hy:
-                out.append(cand)
-                ex, ey = max(ex, mx), max(ey, my)
-                break
-            su *= 0.85
+        if seg.circle is not None:
+            seg = circle_segment(seg.circle, theta, v_max=v_max, w_max=w_max,
+                                 half_axle=half_axle, dt=dt)
+        fitted = _fit_to_area(seg, thetas, area=area, a=a, dt=dt, v_max=v_max, w_max=w_max,
+                              half_axle=half_axle, limits=limits)
+        if fitted is not None:
+            out.append(fitted[0])
+            ex, ey = max(ex, fitted[1]), max(ey, fitted[2])
     if not any(s.kind == "validate" for s in out) or not any(s.kind == "identify" for s in out):
         raise CalibrationError(f"space {area.width_m:g}x{area.height_m:g} m: the excitation "
                                "does not fit; give a larger space")
-    return Plan(tuple(out), dt, area, (ex, ey))
+    return Plan(tuple(out), dt, area, (ex, ey), tuple(float(v) for v in theta), a, v_max,
+                w_max, half_axle, limits)
+
+
+def replan_circles(plan: Plan, segment: Segment, theta: Sequence[float]) -> Segment | None:
+    """``segment``'s circles planned again for a robot now known to be close to ``theta``
+    (area checked with a 5 % spread); None if it has no circle design or does not fit."""
+    if segment.circle is None:
+        return None
+    limits = plan.limits or RampLimits(2.0, 2.0, 300 * _DEG, 300 * _DEG, 2.0, 300 * _DEG,
+                                       plan.v_max, plan.w_max, plan.v_max, plan.w_max)
+    seg = circle_segment(segment.circle, theta, v_max=plan.v_max, w_max=plan.w_max,
+                         half_axle=plan.half_axle, dt=plan.dt)
+    fitted = _fit_to_area(seg, _planning_thetas(theta, 0.05), area=plan.area, a=plan.a,
+                          dt=plan.dt, v_max=plan.v_max, w_max=plan.w_max,
+                          half_axle=plan.half_axle, limits=limits)
+    return None if fitted is None else fitted[0]
+
+
+def preliminary_theta(v: FloatArray, w: FloatArray, uc: FloatArray, wc: FloatArray, dt: float,
+                      limits: RampLimits, theta0: Sequence[float]) -> FloatArray | None:
+    """A quick theta from a run so far: ``v[k], w[k]`` measured at SIP k, ``uc[k], wc[k]`` the
+    commands answered to it, taken to act at once (no latency), through the ramps. Only
+    theta1, 2, 4, 6 are taken from the data (before any turning while driving, theta3 and
+    theta5 are not determined; for planning they hardly matter): theta3 and theta5 are
+    ``theta0``'s. None if the data give no plausible theta (within a factor of two of
+    ``theta0``)."""
+    n = len(v)
+    cmds: list[tuple[float, P.Command]] = [(-1.0, P.Enable(1))]
+    for k in range(n):
+        cmds.append((k * dt, P.Vel(round(float(uc[k]) * 1000.0))))
+        cmds.append((k * dt, P.RVel(round(float(wc[k]) / _DEG))))
+    shaped = shaped_setpoints(cmds, limits, t_end=n * dt)
+    th0 = np.asarray(theta0, dtype=float)
+    starts = np.arange(n) * dt
+    ue = effective_inputs(shaped.tu, shaped.vu, starts, dt, th0[3] / th0[0])
+    we = effective_inputs(shaped.tw, shaped.vw, starts, dt, th0[5] / th0[1])
+    try:
+        fit = fit_theta(ue, we, v, w, dt, iterations=15)
+    except ValueError:
+        return None
+    ratio = fit.theta[[0, 1, 3, 5]] / th0[[0, 1, 3, 5]]
+    if not np.all((ratio > 0.5) & (ratio < 2.0)):
+        return None
+    out = np.array(fit.theta, dtype=float)
+    out[[2, 4]] = th0[[2, 4]]
+    return out
 
 
 # ---------------------------------------------------------------------------------------------
@@ -809,6 +920,12 @@ class ExcitationRunner:
     command for the cycle (or None when finished). Returns between segments; raises
     `SafetyError` if the axle centre leaves ``area.abort_half`` or a return takes longer than
     ``return_timeout_s``. ``on_marker(marker, index, count)`` is called at each phase start.
+
+    Before the first circle segment it fits a preliminary theta to what it has seen and
+    commanded so far (`preliminary_theta`) and plans the circles again for that robot
+    (`replan_circles`): a robot 20 % more damped than nominal would otherwise circle at 0.7
+    of the planned u*w, and a livelier one would drive its outer wheel past the speed limit.
+    ``adapted_theta`` keeps the preliminary theta (None if there was none).
     """
 
     def __init__(self, plan: Plan, *, v_max: float, w_max: float,
@@ -828,6 +945,36 @@ class ExcitationRunner:
         self._index = -1
         self._start_seq = 0
         self.finished = False
+        self.adapted_theta: FloatArray | None = None
+        self._adapt_pending = any(s.circle is not None for s in plan.segments)
+        self._history: dict[int, tuple[float, float, float, float]] = {}
+
+    def _adapt(self) -> None:
+        """Plan the circles again from a preliminary fit of the run so far."""
+        self._adapt_pending = False
+        if len(self._history) < 100:
+            return
+        seqs = np.array(sorted(self._history))
+        rows = np.array([self._history[k] for k in seqs])
+        full = np.arange(seqs[0], seqs[-1] + 1)
+        v = np.interp(full, seqs, rows[:, 0])
+        w = np.interp(full, seqs, rows[:, 1])
+        # a command holds until the next one (a missed SIP got none)
+        idx = np.searchsorted(seqs, full, side="right") - 1
+        uc, wc = rows[idx, 2], rows[idx, 3]
+        plan = self.plan
+        limits = plan.limits or RampLimits(2.0, 2.0, 300 * _DEG, 300 * _DEG, 2.0, 300 * _DEG,
+                                           plan.v_max, plan.w_max, plan.v_max, plan.w_max)
+        theta = preliminary_theta(v, w, uc, wc, plan.dt, limits, plan.theta)
+        if theta is None:
+            return
+        self.adapted_theta = theta
+        for i, ph in enumerate(self.phases):
+            if ph.segment is not None and ph.segment.circle is not None:
+                new = replan_circles(plan, ph.segment, theta)
+                if new is not None:
+                    ph.segment = new
+                    self.phases[i - 1].goal = new.start
 
     @property
     def phase(self) -> _Phase | None:
@@ -843,6 +990,9 @@ class ExcitationRunner:
             ph = self.phases[index]
             marker = Marker(seq, ph.name, ph.kind)
             if ph.kind == "recentre":
+                nxt = self.phases[index + 1].segment if index + 1 < len(self.phases) else None
+                if self._adapt_pending and nxt is not None and nxt.circle is not None:
+                    self._adapt()
                 self.recentre.reset(ph.goal)
         self.markers.append(marker)
         if self.on_marker is not None:
@@ -868,6 +1018,13 @@ class ExcitationRunner:
         self._check_area(x, y)
         if self._index < 0:
             self._begin(0, seq)
+        cmd = self._command(seq, x, y, yaw, v, w)
+        if cmd is not None:
+            self._history[seq] = (v, w, cmd[0], cmd[1])
+        return cmd
+
+    def _command(self, seq: int, x: float, y: float, yaw: float, v: float, w: float
+                 ) -> tuple[float, float] | None:
         while True:
             ph = self.phases[self._index]
             k = seq - self._start_seq
