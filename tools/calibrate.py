@@ -272,6 +272,18 @@ def prepare(link: Any) -> None:
     link.reset_odometry()
 
 
+def finish(link: Any) -> None:
+    """Stop, switch the motors off and wait (a few SIPs) until the robot says they are off."""
+    link.stop()
+    link.disable_motors()
+    for _ in range(5):
+        try:
+            if not link.wait_state().motors_enabled:
+                return
+        except (TimeoutError, ToolError):
+            return
+
+
 def drive(link: Any, runner: Any) -> tuple[int, int]:
     """Play the runner until it finishes; always stops the robot. Returns (first, last) SIP
     sequence numbers of the excitation."""
@@ -429,7 +441,7 @@ def run_emulated(args: argparse.Namespace) -> dict[str, Any]:
         duration, plan = run_excitation(
             link, args.space, quick=args.quick, progress=not args.quiet,
             on_marker=_marker_logger(log, builder, name, link.wall_time))
-        link.disable_motors()
+        finish(link)
         link.close()
     finally:
         if log is not None:
@@ -467,6 +479,7 @@ def run_robot(args: argparse.Namespace) -> dict[str, Any]:
             print(f"calibrate: interrupted; robot stopped, motors off; log so far: {log_path}",
                   file=sys.stderr)
             raise
+        finish(link)
         params = robot.params
     finally:
         if robot is not None:
@@ -600,4 +613,4 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-__all__ = ["LockstepLink", "RobotLink", "add_arguments", "run"]
+__all__ = ["LockstepLink", "RobotLink", "add_arguments", "drive", "finish", "prepare", "run"]
