@@ -188,6 +188,14 @@ class Daemon:
                   {"robot": self.name, "reason": err.reason, "text": err.text, "key": key,
                    "bytes": size}, "p3dx.Event")
 
+    def _refuse(self, text: str, ref: str) -> None:
+        """A well-formed control message that cannot be obeyed (a bad mission, a start in
+        the past …): counted as rejected ("mission"), logged, reported as an error event."""
+        from p3dx.fleet import MessageError
+
+        self._reject(MessageError("mission", text), "mission", 0)
+        self.event("error", text, ref)
+
     # -- the control step (robot reader thread) ---------------------------------------------
 
     def on_sip(self, st: Any) -> None:
@@ -427,14 +435,12 @@ class Daemon:
             self.event("info", f"mission {msg.id}: already running", ref)
             return
         if msg.start_t < now - 0.5:
-            self.counters.reject("mission", f"start time of {msg.id} passed "
-                                            f"{now - msg.start_t:.1f} s ago")
-            self.event("error", f"mission {msg.id}: start time already passed", ref)
+            self._refuse(f"mission {msg.id}: start time passed {now - msg.start_t:.1f} s ago",
+                         ref)
             return
         if msg.start_t > now + self.cfg.max_start_ahead_s:
-            self.counters.reject("mission", f"start of {msg.id} too far ahead")
-            self.event("error", f"mission {msg.id}: start more than "
-                                f"{self.cfg.max_start_ahead_s:g} s ahead", ref)
+            self._refuse(f"mission {msg.id}: start more than {self.cfg.max_start_ahead_s:g} s "
+                         "ahead", ref)
             return
         source = f"mission {msg.id} from {msg.sender}"
         try:
@@ -442,8 +448,7 @@ class Daemon:
             mission = FL.mission_from_text(msg.mission_yaml, source,
                                            max_duration_s=self.cfg.max_mission_s)
         except MissionError as exc:
-            self.counters.reject("mission", str(exc))
-            self.event("error", f"rejected: {exc}", ref)
+            self._refuse(f"rejected: {exc}", ref)
             return
         names = [r.name for r in mission.robots]
         if self.role is not None:
@@ -503,16 +508,14 @@ class Daemon:
             return
         now_s = time.time() - role.start_t
         if msg.t_s < now_s:
-            self.counters.reject("mission", f"formation change at {msg.t_s:g} s: passed")
-            self.event("error", f"formation change at t = {msg.t_s:g} s: mission time is "
-                                f"already {now_s:.1f} s", ref)
+            self._refuse(f"formation change at t = {msg.t_s:g} s: mission time is already "
+                         f"{now_s:.1f} s", ref)
             return
         try:
             data, mission = FL.apply_formation_change(self.mission_data, msg,
                                                       f"formation change from {msg.sender}")
         except MissionError as exc:
-            self.counters.reject("mission", str(exc))
-            self.event("error", f"rejected: {exc}", ref)
+            self._refuse(f"rejected: {exc}", ref)
             return
         with self._lock:
             if self.role is role:
