@@ -1006,7 +1006,12 @@ class Bus:
             pub = self._publishers.get(key)
             if pub is None:
                 pub = self._publishers[key] = self.session.declare_publisher(key)
-        pub.put(payload)
+        try:
+            pub.put(payload)
+        except Exception:
+            if self._closed:
+                return  # closing under a publishing thread: nothing to deliver any more
+            raise
 
     def subscribe(self, key: str, handler: Handler) -> Any:
         def on_sample(sample: Any) -> None:

@@ -564,6 +564,9 @@ def test_three_daemons_fly_a_formation_and_stop_safely(tmp_path: Path) -> None:
     with FleetHarness(mission, tmp_path, fleet="e2e") as h:
         h.bus().subscribe(f"p3dx/{h.fleet}/*/state", on_state)
         assert _wait(lambda: len(seen) == 3, 5.0), "the observer sees no states"
+        status = h.cli("status", "--once")
+        assert status.returncode == 0 and all(f"{r}      idle" in status.stdout
+                                              for r in h.names), status.stdout + status.stderr
         started = h.cli("start", str(tmp_path / "a.yaml"), "--in", "1.5", "--detach")
         assert started.returncode == 0, started.stdout + started.stderr
         assert _wait(lambda: seen["r1"][-1][1].t_s is not None, 5.0)
@@ -596,9 +599,9 @@ def test_three_daemons_fly_a_formation_and_stop_safely(tmp_path: Path) -> None:
         # Mission B from where the robots stand: kill the leader's daemon (SIGKILL) there.
         truth = {r: h.world.truth_array(i)[1][-1] for i, r in enumerate(h.names)}
         lead = truth["r1"]
-        b_text = mission_text(path, 8.0, name="exp-line-b", reference={
+        b_text = mission_text(path, 10.0, name="exp-line-b", reference={
             "start": {"x_m": float(lead[0]), "y_m": float(lead[1]), "heading_deg": 0.0},
-            "segments": [{"line": {"speed_mps": 0.3, "duration_s": 8.0}}]})
+            "segments": [{"line": {"speed_mps": 0.3, "duration_s": 10.0}}]})
         (tmp_path / "b.yaml").write_text(b_text)
         started = h.cli("start", str(tmp_path / "b.yaml"), "--in", "1.0", "--detach")
         assert started.returncode == 0, started.stdout + started.stderr
@@ -606,7 +609,12 @@ def test_three_daemons_fly_a_formation_and_stop_safely(tmp_path: Path) -> None:
                      and seen["r1"][-1][1].t_s is not None, 5.0)
         b = seen["r1"][-1][1]
         start_b = b.t_sip - b.t_s
-        time.sleep(max(0.0, start_b + 3.0 - time.time()))
+        # A formation change on the way: the triangle opens from 60 to 90 degrees.
+        changed = h.cli("formation", "{triangle: {l2_m: 0.8, l3_m: 0.8, theta_f_deg: 90}}",
+                        "--in", "0.3", "--blend", "0.5")
+        assert changed.returncode == 0, changed.stdout + changed.stderr
+        t_change = float(changed.stdout.split("mission time ")[1].split(" s")[0])
+        time.sleep(max(0.0, start_b + 3.5 - time.time()))
         t_kill = h.signal("r1", signal.SIGKILL)
         time.sleep(2.5)
         codes = h.stop_daemons()
@@ -658,6 +666,14 @@ def test_three_daemons_fly_a_formation_and_stop_safely(tmp_path: Path) -> None:
             assert _speed_after(h, robot, t_kill + 1.5, t_kill + 2.4) < 0.02, robot
 
         print(report)
+
+        # --- the formation change: r2's desired bearing turned by (90 - 60) / 2 degrees
+        formation = [r.data for r in h.records("r2", "/mission/formation")
+                     if r.data["mission"] == b.mission]
+        before = [f["zd"][1][0] for f in formation if f["t_s"] < t_change - 0.05]
+        after = [f["zd"][1][0] for f in formation if f["t_s"] > t_change + 0.6]
+        turned = math.degrees(abs(math.remainder(after[0] - before[-1], 2 * math.pi)))
+        assert turned == pytest.approx(15.0, abs=0.5), turned
 
         # --- SIGTERM: the followers' daemons exit cleanly, robots told ENABLE 0 and CLOSE
         assert codes["r1"] == -signal.SIGKILL
