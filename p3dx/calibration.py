@@ -4,17 +4,20 @@ Pieces, in the order a calibration uses them (none opens a port or reads a clock
 
 * **Area and plan.** `Area` is the free rectangle the user gives (the robot starts at its
   centre facing +x along the width). `plan_excitation` builds the excitation of eq. (1): steps
-  and sweeps of ``wc`` turning in place, of ``uc`` driving back and forth, arcs that turn while
-  driving (both signs of u and w, for theta3 and theta5), random steps of both, and a held-out
-  validation block. Each segment is simulated with the model at the nominal theta *and* at a
-  faster, livelier theta (20 % less damping and inertia), from rest at the start pose, through
-  the firmware's acceleration ramps; a segment whose swept footprint would leave the area is
-  scaled down until it fits.
+  and a sweep of ``uc`` driving back and forth, steps and a sweep of ``wc`` turning in place,
+  held circles forward and backward, left and right (turning while driving: theta3 and,
+  above all, theta5, whose effect is ~0.3 % of the w row), random steps of both, and a
+  held-out validation block. Each segment is simulated with the model, from rest at its start
+  pose, through the firmware's acceleration ramps, at the nominal theta and at livelier and
+  wider-turning robots (20 % off); a segment whose path would leave the area is scaled down
+  until it fits. Wheel speeds stay within the robot's speed limit.
 * **Runner.** `ExcitationRunner` turns SIPs into commands: before every segment it brings the
-  robot back to the start pose with a small odometry controller (`Recentre`) and waits until it
-  is at rest, then plays the segment open loop. It raises `SafetyError` if the robot's
-  footprint leaves the area or a return takes too long. It records `Marker`s (the SIP number at
-  which each phase began) so that a log says which data were held out.
+  robot to the segment's start pose with a small odometry controller (`Recentre`) and waits
+  until it is at rest, then plays the segment open loop. Before the first circles it fits a
+  preliminary theta to what it has seen (`preliminary_theta`) and plans the circles for that
+  robot (`replan_circles`). It raises `SafetyError` if the robot's footprint leaves the area
+  or a return takes too long. It records `Marker`s (the SIP number at which each phase began)
+  so that a log says which data were held out.
 * **Recording.** `Recording` is what the fit needs from a run: SIP states (arrival time,
   sequence number, odometry, velocities) and every command the client *sent*, decoded from the
   raw bytes with ``p3dx.protocol.Decoder("client")``. `RecordingBuilder` makes one from bytes
@@ -44,12 +47,12 @@ import base64
 import math
 import os
 import re
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Any, Literal
+from typing import Literal
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 from p3dx import protocol as P
 from p3dx.control.model import THETA_PAPER, ThetaFit, fit_theta
@@ -71,10 +74,12 @@ __all__ = [
     "RecordingBuilder",
     "SafetyError",
     "Segment",
+    "Shaped",
     "Validation",
     "CircleDesign",
     "calibrate",
     "calibrated_params",
+    "effective_inputs",
     "circle_segment",
     "format_report",
     "parse_space",
@@ -304,15 +309,14 @@ class Shaped:
     tw: FloatArray
     vw: FloatArray
     unsupported: tuple[float, ...]
+    #: working (trans accel, trans decel, rot accel, rot decel) at the last motion command, SI
+    accelerations: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
 
-    def u_at(self, t: ArrayLikeF) -> FloatArray:
-        return np.interp(t, self.tu, self.vu)
+    def u_at(self, t: ArrayLike) -> FloatArray:
+        return np.asarray(np.interp(t, self.tu, self.vu))
 
-    def w_at(self, t: ArrayLikeF) -> FloatArray:
-        return np.interp(t, self.tw, self.vw)
-
-
-ArrayLikeF = Any
+    def w_at(self, t: ArrayLike) -> FloatArray:
+        return np.asarray(np.interp(t, self.tw, self.vw))
 
 
 def shaped_setpoints(commands: Sequence[tuple[float, P.Command]], limits: RampLimits,
@@ -340,6 +344,7 @@ def shaped_setpoints(commands: Sequence[tuple[float, P.Command]], limits: RampLi
     tripped = False
     last_cmd = -math.inf
     unsupported: list[float] = []
+    in_motion = (tr.accel, tr.decel, rr.accel, rr.decel)
 
     def advance(t: float) -> None:
         dec_u = limits.trans_accel_top if estop else None
@@ -382,10 +387,12 @@ def shaped_setpoints(commands: Sequence[tuple[float, P.Command]], limits: RampLi
             if enabled:
                 estop = False
                 tr.set_command(cmd.value / 1000.0)
+                in_motion = (tr.accel, tr.decel, rr.accel, rr.decel)
         elif isinstance(cmd, P.RVel | P.Rotate):
             if enabled:
                 estop = False
                 rr.set_command(cmd.value * _DEG)
+                in_motion = (tr.accel, tr.decel, rr.accel, rr.decel)
         elif isinstance(cmd, P.Stop):
             tr.set_command(0.0)
             rr.set_command(0.0)
@@ -423,7 +430,7 @@ def shaped_setpoints(commands: Sequence[tuple[float, P.Command]], limits: RampLi
     advance(max(end, tr.t))
     tu, vu = tr.breakpoints()
     tw, vw = rr.breakpoints()
-    return Shaped(tu, vu, tw, vw, tuple(unsupported))
+    return Shaped(tu, vu, tw, vw, tuple(unsupported), in_motion)
 
 
 def effective_inputs(shaped_t: FloatArray, shaped_v: FloatArray, starts: FloatArray, dt: float,
@@ -1251,7 +1258,8 @@ class Calibration:
     latency_s: float
     latency_estimated: bool
     dt: float
-    limits: RampLimits
+    limits: RampLimits  # the firmware's at the start of the recording
+    accelerations: tuple[float, float, float, float]  # in force at the last motion command
     validation: Validation  # the held-out block
     in_sample: Validation  # the identification block, simulated the same way
     holdout: str  # how the held-out block was chosen
@@ -1412,6 +1420,12 @@ def calibrate(rec: Recording, params: RobotParams, *, latency_s: float | None = 
             f"{np.std(u_fit):.3f} m/s, of w {np.std(w_fit):.3f} rad/s): drive and turn "
             "with steps of both")
     theta0 = np.asarray(params.theta, dtype=float)
+    t_lo, t_hi = float(tm[fit_w.start]), float(tm[val_w.stop - 1])
+    odd = [t for t in shaped_setpoints(rec.commands, limits).unsupported if t_lo <= t <= t_hi]
+    if odd:
+        raise CalibrationError(
+            f"{rec.source or rec.robot}: {len(odd)} VEL2/MOVE/HEAD commands in the data (first "
+            f"at t = {odd[0] - float(tm[0]):.1f} s); the fit models VEL/RVEL only")
 
     estimated = latency_s is None
     if latency_s is None:
@@ -1448,7 +1462,8 @@ def calibrate(rec: Recording, params: RobotParams, *, latency_s: float | None = 
 
     return Calibration(
         theta=fit.theta, stderr=fit.stderr, fit=fit, naive=naive, latency_s=float(latency_s),
-        latency_estimated=estimated, dt=dt, limits=limits, validation=sim(val_w),
+        latency_estimated=estimated, dt=dt, limits=limits,
+        accelerations=shaped.accelerations, validation=sim(val_w),
         in_sample=sim(fit_w), holdout=holdout, robot=rec.robot, source=rec.source,
         missing=missing, kernel_rounds=rounds)
 
@@ -1478,9 +1493,9 @@ def yaml_comment(cal: Calibration, *, when: str, excitation_s: float | None = No
         + (f", from {cal.source}" if cal.source else ""),
         "method: output-error least squares on eq. (1)'s u and omega rows from the SIP "
         "velocities (p3dx.control.model.fit_theta),",
-        "  inputs = the firmware's shaped setpoints (VEL/RVEL as sent, ramped at "
-        f"{cal.limits.trans_accel:g} m/s^2 / {math.degrees(cal.limits.rot_accel):g} deg/s^2 "
-        "unless SETA/SETRA changed them),",
+        "  inputs = the firmware's shaped setpoints: VEL/RVEL as sent, ramped at the working "
+        f"accelerations ({cal.accelerations[0]:g} m/s^2, "
+        f"{math.degrees(cal.accelerations[2]):.4g} deg/s^2 at the last command),",
         f"  command latency {cal.latency_s * 1000:.1f} ms "
         f"({'estimated' if cal.latency_estimated else 'given'}), SIP cycle "
         f"{cal.dt * 1000:.2f} ms" + (f", excitation {excitation_s:.1f} s" if excitation_s else ""),
@@ -1530,6 +1545,3 @@ def format_report(cal: Calibration, *, nominal: Sequence[float] = THETA_PAPER,
         tail.append(f"  {cal.missing} missing SIPs were interpolated")
     return "\n".join(out + tail)
 
-
-def markers_from(items: Iterable[dict[str, Any]]) -> list[Marker]:
-    return [Marker(int(d["seq"]), str(d["name"]), str(d["kind"])) for d in items]

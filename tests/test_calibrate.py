@@ -84,6 +84,7 @@ def test_emulated_calibration_recovers_theta(case: int, tmp_path: Path,
     assert loaded.replace(theta=PARAMS.theta, theta_std=None) == PARAMS
     text = out.read_text()
     assert "held out" in text and "R^2" in text
+    assert "working accelerations (2 m/s^2, 300 deg/s^2" in text  # set to the top values
 
     if case == 0:
         check_logged_run(log)
@@ -408,6 +409,12 @@ def test_a_log_without_raw_bytes_uses_the_command_topic(tmp_path: Path) -> None:
     a = C.calibrate(rec, PARAMS, latency_s=0.0)
     b = C.calibrate(full, PARAMS, latency_s=0.0)
     np.testing.assert_allclose(a.theta, b.theta, rtol=1e-9)
+
+    # A position-loop command in the data is refused, not silently mis-modelled.
+    mid = float(full.t[full.samples // 2])
+    full.commands = sorted(full.commands + [(mid, P.Move(200))], key=lambda c: c[0])
+    with pytest.raises(C.CalibrationError, match="VEL2/MOVE/HEAD"):
+        C.calibrate(full, PARAMS, latency_s=0.0)
 
 
 def test_bad_logs_and_arguments_are_one_line_errors(tmp_path: Path,
