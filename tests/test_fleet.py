@@ -9,6 +9,7 @@ import math
 import signal
 import time
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -491,6 +492,229 @@ def test_bus_publishes_states_and_tracks_liveliness() -> None:
     finally:
         b.close()
         a.close()
+
+
+# ---------------------------------------------------------------------------------------------
+# The daemon in this process, with a fake robot and a fake bus
+
+
+class FakeRobot:
+    def __init__(self) -> None:
+        self.limits = SimpleNamespace(trans_vel_max_mps=1.2, rot_vel_max_radps=5.2,
+                                      trans_accel_top_mps2=2.0, rot_accel_top_radps2=5.2)
+        self.params = PARAMS
+        self.calls: list[tuple] = []
+        self.last_tx_time = 0.0
+
+    def _call(self, *call: object) -> bool:
+        self.calls.append(call)
+        self.last_tx_time = time.monotonic()
+        return True
+
+    def set_velocity(self, v: float, w: float) -> bool:
+        return self._call("vel", v, w)
+
+    def stop(self) -> bool:
+        return self._call("stop")
+
+    def e_stop(self) -> bool:
+        return self._call("e_stop")
+
+    def enable_motors(self) -> bool:
+        return self._call("enable")
+
+    def set_limits(self, **limits: float) -> bool:
+        return self._call("limits")
+
+    def reset_odometry(self, pose: tuple[float, float, float]) -> None:
+        self._call("reset", pose)
+
+    def on_state(self, cb: object) -> None:
+        self.state_cb = cb
+
+    def on_event(self, cb: object) -> None:
+        pass
+
+    def close(self) -> None:
+        self._call("close")
+
+    def commands(self) -> list[tuple]:
+        return [c for c in self.calls if c[0] in ("vel", "stop", "e_stop")]
+
+
+class FakeBus:
+    def __init__(self) -> None:
+        self.published: list[tuple[str, object]] = []
+        self.subs: dict[str, object] = {}
+        self.alive_handlers: dict[str, object] = {}
+
+    def publish(self, key: str, payload: bytes) -> None:
+        self.published.append((key, FL.decode(payload)))
+
+    def subscribe(self, key: str, handler: object) -> str:
+        self.subs[key] = handler
+        return key
+
+    def unsubscribe(self, sub: object) -> None:
+        self.subs.pop(sub, None)  # type: ignore[arg-type]
+
+    def declare_alive(self, robot: str) -> None:
+        pass
+
+    def watch_alive(self, robot: str, handler: object) -> tuple[str, str]:
+        self.alive_handlers[robot] = handler
+        return ("alive", robot)
+
+    def close(self) -> None:
+        pass
+
+    def states(self) -> list[FL.StateMsg]:
+        return [m for k, m in self.published if isinstance(m, FL.StateMsg)]
+
+    def events(self) -> list[FL.EventMsg]:
+        return [m for k, m in self.published if isinstance(m, FL.EventMsg)]
+
+
+def _daemon(robot: str):
+    from p3dx.tools.daemon import Daemon
+
+    pose = MISSION.robots[["r1", "r2", "r3"].index(robot)].start
+    cfg = FL.parse_daemon_config({"fleet": "f", "robot": robot, "url": "loop://",
+                                  "pose": {"x_m": pose[0] - 0.2 * math.cos(pose[2]),
+                                           "y_m": pose[1] - 0.2 * math.sin(pose[2]),
+                                           "yaw_deg": math.degrees(pose[2])}})
+    d = Daemon(cfg)
+    fake, bus = FakeRobot(), FakeBus()
+    d.attach(fake, bus)
+    return d, fake, bus
+
+
+def _sip(d, t_wall: float, x: float, y: float, yaw: float, v: float = 0.0) -> None:
+    mono = t_wall - (time.time() - time.monotonic())
+    a = PARAMS.a_m
+    d.on_sip(SimpleNamespace(t=mono, x=x - a * math.cos(yaw), y=y - a * math.sin(yaw),
+                             yaw=yaw, v=v, w=0.0, battery_v=13.0))
+
+
+def _control(d, msg: FL.Message) -> None:
+    d.on_control(FL.encode(msg), "p3dx/f/mission", time.time())
+    d.drain()
+
+
+TEXT = Path(fixture("missions", "exp-line.yaml")).read_text()
+
+
+def test_the_daemon_leads_stops_on_estop_and_stays_stopped() -> None:
+    d, fake, bus = _daemon("r1")
+    try:
+        now = time.time()
+        _sip(d, now - 0.05, 0.0, 0.0, 0.0)
+        _control(d, FL.StartMsg("cli", now, 1, "m-1", now, TEXT))
+        assert d.role is not None and d.role.is_leader
+        assert ("reset", MISSION.robots[0].start) not in fake.calls  # pose given: no reset
+        for k in range(3):
+            _sip(d, now + 0.05 + k * 0.1, 0.0, 0.0, 0.0)
+        assert [c[0] for c in fake.commands()] == ["vel"] * 3
+        assert bus.states()[-1].mode == "track" and bus.states()[-1].mission == "m-1"
+        assert any(e.ref == "start:cli:1" for e in bus.events())  # acknowledged
+        _control(d, FL.EStopMsg("cli", time.time(), 2))
+        assert fake.commands()[-1] == ("e_stop",)
+        n = len(fake.calls)
+        for k in range(3, 6):
+            _sip(d, now + 0.05 + k * 0.1, 0.0, 0.0, 0.0)
+        assert len(fake.commands()) == len([c for c in fake.calls[:n] if c[0] in
+                                            ("vel", "stop", "e_stop")])  # nothing after it
+        assert bus.states()[-1].mode == "estop"
+        # A stop for another mission is not ours; a new mission clears the e-stop.
+        _control(d, FL.StartMsg("cli", time.time(), 3, "m-2", time.time(), TEXT))
+        _sip(d, time.time() + 0.05, 0.0, 0.0, 0.0)
+        assert fake.commands()[-1][0] == "vel" and not d.estopped
+        _control(d, FL.StopMsg("cli", time.time(), 4, "m-1"))
+        assert fake.commands()[-1][0] == "vel"
+        _control(d, FL.StopMsg("cli", time.time(), 5, "m-2"))
+        assert fake.commands()[-1] == ("stop",) and d.role is None
+    finally:
+        d.close()
+    assert fake.calls[-1] == ("close",)
+
+
+def test_the_daemon_follows_only_a_fresh_leader_on_its_mission() -> None:
+    d, fake, bus = _daemon("r2")
+    try:
+        now = time.time()
+        _sip(d, now - 0.03, *MISSION.robots[1].start)
+        _control(d, FL.StartMsg("cli", now, 1, "m-1", now, TEXT))
+        handler = bus.subs["p3dx/f/r1/state"]
+        lead = MISSION.robots[0].start
+
+        def leader(t: float, mission: str = "m-1", mode: str = "track", **kw: object) -> None:
+            msg = FL.StateMsg("r1", t, 1, t, (lead[0], lead[1], lead[2], 0.0, 0.0), 0.2, mode,
+                              mission=mission)
+            payload = json.dumps({**json.loads(FL.encode(msg)), **kw}).encode()
+            handler(payload, "p3dx/f/r1/state", time.time())  # type: ignore[operator]
+
+        leader(now)
+        _sip(d, now + 0.07, *MISSION.robots[1].start)
+        assert bus.states()[-1].mode == "track" and fake.commands()[-1][0] == "vel"
+        # States of another mission (or of a leader not running) do not count as fresh.
+        leader(now + 0.1, mission="other")
+        leader(now + 0.2, mode="estop")
+        _sip(d, now + 0.17, *MISSION.robots[1].start)
+        _sip(d, now + 0.27, *MISSION.robots[1].start)
+        assert bus.states()[-1].mode == "track"
+        _sip(d, now + 0.37, *MISSION.robots[1].start)  # 0.37 s after the last fresh state
+        assert bus.states()[-1].mode == "leader-lost"
+        assert fake.commands()[-1] == ("vel", 0.0, 0.0)
+        # Junk on the leader's key is counted and reported, and changes nothing.
+        before = bus.states()[-1].rejected
+        leader(now + 0.4, sender="r9")
+        leader(now + 0.4, state=[0, 0, 0, 99.0, 0])
+        handler(b"\x00junk", "p3dx/f/r1/state", time.time())  # type: ignore[operator]
+        _sip(d, now + 0.47, *MISSION.robots[1].start)
+        last = bus.states()[-1]
+        assert last.rejected == before + 3 and last.mode == "leader-lost"
+        assert "rejected" in (last.error or "")
+        # Fresh state again: the follower resumes.
+        leader(now + 0.5)
+        _sip(d, now + 0.57, *MISSION.robots[1].start)
+        assert bus.states()[-1].mode == "track"
+        # The leader's token goes: the follower stops at once, not at its next SIP.
+        bus.alive_handlers["r1"]("r1", False)  # type: ignore[operator]
+        assert fake.commands()[-1] == ("stop",)
+        leader(now + 0.6)
+        _sip(d, now + 0.67, *MISSION.robots[1].start)
+        assert bus.states()[-1].mode == "track"  # a state from it is the leader being back
+    finally:
+        d.close()
+
+
+def test_the_daemon_refuses_what_it_cannot_obey() -> None:
+    d, fake, bus = _daemon("r3")
+    try:
+        now = time.time()
+        _control(d, FL.StartMsg("cli", now, 1, "late", now - 5.0, TEXT))
+        _control(d, FL.StartMsg("cli", now, 2, "far", now + 3600.0, TEXT))
+        _control(d, FL.StartMsg("cli", now, 3, "bad", now + 1.0, "name: [oops"))
+        _control(d, FL.StartMsg("cli", now, 4, "huge", now + 1.0,
+                                TEXT.replace("duration_s: 40", "duration_s: 100000")))
+        assert d.role is None
+        assert d.counters.snapshot()["rejected"] == {"mission": 4}
+        errors = [e for e in bus.events() if e.level == "error"]
+        assert [e.ref for e in errors] == [f"start:cli:{i}" for i in (1, 2, 3, 4)]
+        assert "start time passed" in errors[0].text and "not valid YAML" in errors[2].text
+        other = yaml.safe_load(TEXT)
+        other["robots"] = other["robots"][:2]
+        other["formation"][0]["shape"] = {"column": {"spacing_m": 1.0}}
+        _control(d, FL.StartMsg("cli", now, 5, "pair", now + 1.0, yaml.safe_dump(other)))
+        assert d.role is None and "not in it" in bus.events()[-1].text
+        _control(d, FL.FormationMsg("cli", now, 6, "nope", 1.0, {"column": {"spacing_m": 1}}))
+        assert "not running it" in bus.events()[-1].text
+        d.on_control(FL.encode(FL.StateMsg("x", now, 1, now, (0, 0, 0, 0, 0), 0.2, "idle")),
+                     "p3dx/f/mission", time.time())
+        assert d.counters.snapshot()["rejected"]["schema"] == 1
+        assert not fake.commands()
+    finally:
+        d.close()
 
 
 # ---------------------------------------------------------------------------------------------

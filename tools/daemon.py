@@ -106,11 +106,23 @@ class Daemon:
 
             self.writer = LogWriter(self._log_file)
         try:
-            self.robot = Robot.connect(cfg.url, params=cfg.params, log=self.writer,
-                                       name=self.name, initial_pose=cfg.pose or (0.0, 0.0, 0.0))
+            robot = Robot.connect(cfg.url, params=cfg.params, log=self.writer,
+                                  name=self.name, initial_pose=cfg.pose or (0.0, 0.0, 0.0))
         except ConnectError as exc:
             raise ToolError(str(exc)) from None
-        robot = self.robot
+        self.robot = robot
+        try:
+            bus = FL.Bus(cfg.fleet, cfg.bus)
+        except Exception as exc:  # zenoh.ZError: an endpoint in use, a bad locator …
+            raise ToolError(f"zenoh: {exc}") from None
+        self.attach(robot, bus)
+
+    def attach(self, robot: Any, bus: Any) -> None:
+        """Wire a connected robot (a `p3dx.link.Robot`) and a bus (a `p3dx.fleet.Bus`)."""
+        from p3dx import fleet as FL
+
+        cfg = self.cfg
+        self.robot = robot
         lim = robot.limits
         # eq. (23) assumes a command acts at once: open the firmware's ramps fully (as p3dx run).
         robot.set_limits(trans_accel=lim.trans_accel_top_mps2,
@@ -120,10 +132,7 @@ class Daemon:
         self.v_max = min(lim.trans_vel_max_mps, cfg.v_max_mps or math.inf)
         self.w_max = min(lim.rot_vel_max_radps, cfg.w_max_radps or math.inf)
         self.accel = (lim.trans_accel_top_mps2, lim.rot_accel_top_radps2)
-        try:
-            self.bus = FL.Bus(cfg.fleet, cfg.bus)
-        except Exception as exc:  # zenoh.ZError: an endpoint in use, a bad locator …
-            raise ToolError(f"zenoh: {exc}") from None
+        self.bus = bus
         self._worker = threading.Thread(target=self._run_worker, name="p3dx-daemon-worker",
                                         daemon=True)
         self._worker.start()
@@ -408,10 +417,15 @@ class Daemon:
 
     # -- missions (worker thread) -----------------------------------------------------------
 
+    def drain(self) -> None:
+        """Wait until the worker has handled everything queued (tests)."""
+        self._work.join()
+
     def _run_worker(self) -> None:
         while True:
             item = self._work.get()
             if item is None:
+                self._work.task_done()
                 return
             kind, arg = item
             try:
@@ -424,6 +438,8 @@ class Daemon:
             except Exception as exc:  # noqa: BLE001 - report, keep serving
                 log.exception("%s failed", kind)
                 self.event("error", f"{kind} failed: {exc}")
+            finally:
+                self._work.task_done()
 
     def _start_mission(self, msg: Any, ref: str) -> None:
         from p3dx import fleet as FL
