@@ -97,7 +97,8 @@ class LockstepFleet:
         self.world = World([RobotSpec(name=name, pose=pose, params=base, faults=f)
                             for name, pose, f in zip(self.names, starts, per_robot, strict=True)],
                            seed=seed)
-        self.drivers = [DriverCore(link="tcp", initial_pose=pose) for pose in starts]
+        # A given params file is the robots' description: the plant and the driver use it.
+        self.drivers = [DriverCore(params, link="tcp", initial_pose=pose) for pose in starts]
         self.params = [base] * n
         self.limits: list[tuple[float, float]] = []
         self.accels: list[tuple[float, float]] = []

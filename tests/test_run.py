@@ -22,7 +22,7 @@ FIXED_POINTS = {"exp-fixed-point", "exp-right-angle"}
 def args_for(mission: str, **extra) -> argparse.Namespace:
     ns = argparse.Namespace(mission=str(fixture("missions", f"{mission}.yaml")), robot=[],
                             realtime=False, log=None, plot=None, json=True, law=None,
-                            robust=False, duration=None)
+                            robust=False, duration=None, params=None)
     for key, value in extra.items():
         setattr(ns, key, value)
     return ns
@@ -156,3 +156,33 @@ def test_robot_url_errors_are_clear() -> None:
     args = args_for("exp-line", robot=["r1=socket://127.0.0.1:1"])
     with pytest.raises(run_tool.ToolError, match="r2, r3"):
         run_tool.execute(run_tool.resolve_mission(args), args, progress=False)
+
+
+def test_missions_with_calibrated_theta_meet_the_robust_target(tmp_path) -> None:
+    """Issue 6: theta identified by p3dx calibrate on a robot whose true theta is off the
+    paper's; the mission controller with that theta (plus latency and noise) meets 40 mm."""
+    from p3dx.emulator import Faults
+    from p3dx.fleet_run import LockstepFleet, run_mission
+    from p3dx.params import load_params
+
+    true_scale = (1.15, 0.85, 1.1, 0.9, 1.2, 0.8)
+    out = tmp_path / "robot.yaml"
+    cal = subprocess.run([sys.executable, "-m", "p3dx", "calibrate", "--emulated",
+                          "--theta-scale", ",".join(map(str, true_scale)), "--noise", "0.005",
+                          "--out", str(out), "--json"], capture_output=True, text=True,
+                         timeout=300)
+    assert cal.returncode == 0, cal.stderr
+    identified = load_params(out)
+    from p3dx.params import builtin_params
+
+    nominal = builtin_params("p3dx-sh")
+    true_theta = [t * s for t, s in zip(nominal.theta, true_scale, strict=True)]
+    # The plant is the true robot: the identified params scaled back to the true theta.
+    plant_scale = tuple(t / i for t, i in zip(true_theta, identified.theta, strict=True))
+    for name in ("sim-line", "exp-circle"):
+        mission = run_tool.resolve_mission(args_for(name))
+        faults = Faults(theta_scale=plant_scale, latency_s=mission.t0_s / 2,
+                        velocity_noise_mps=0.005)
+        result = run_mission(mission, LockstepFleet(mission, identified, faults=faults))
+        m = mission_metrics(mission, result.record, result.names)
+        assert m["ss_max_mm"] < 40.0, (name, m)

@@ -50,6 +50,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="emulated robots with theta off by 20%%, one sample of latency and "
                         "5 mm/s velocity noise")
     p.add_argument("--duration", type=float, metavar="S", help="stop after S seconds")
+    p.add_argument("--params", metavar="FILE",
+                   help="robot parameters (YAML or ARIA .p), e.g. theta from p3dx calibrate; "
+                        "emulated robots are built from them too")
 
 
 def resolve_mission(args: argparse.Namespace) -> Mission:
@@ -146,9 +149,19 @@ class MissionLog:
         self.writer.close()
 
 
+def load_robot_params(args: argparse.Namespace) -> Any:
+    path = getattr(args, "params", None)
+    if not path:
+        return None
+    from p3dx.params import load_params
+
+    return load_params(path)
+
+
 def execute(mission: Mission, args: argparse.Namespace, progress: bool) -> tuple[Any, str]:
     from p3dx import fleet_run as R
 
+    params = load_robot_params(args)
     log = MissionLog(args.log) if args.log else None
     on_raw = log.raw if log else None
     server = None
@@ -159,7 +172,7 @@ def execute(mission: Mission, args: argparse.Namespace, progress: bool) -> tuple
             if args.robust:
                 raise ToolError("--robust applies to emulated robots only")
             fleet: Any = R.ThreadedFleet(mission, parse_robot_urls(mission, args.robot),
-                                         log=log.writer if log else None)
+                                         log=log.writer if log else None, params=params)
             kind = "real robots"
         else:
             faults = robust_faults(mission) if args.robust else mission_faults(mission)
@@ -167,9 +180,9 @@ def execute(mission: Mission, args: argparse.Namespace, progress: bool) -> tuple
                 from p3dx.emulator import RobotSpec, Server, World
                 from p3dx.params import builtin_params
 
-                base = builtin_params("p3dx-sh")
+                base = params or builtin_params("p3dx-sh")
                 world = World([RobotSpec(name=r.name, pose=R.axle_start(r.start, base.a_m),
-                                         faults=f)
+                                         params=base, faults=f)
                                for r, f in zip(mission.robots, faults, strict=True)])
                 tmp = tempfile.TemporaryDirectory(prefix="p3dx-run-")
                 server = Server(world, tcp_base=None, pty_prefix=str(Path(tmp.name) / "robot"))
@@ -177,10 +190,10 @@ def execute(mission: Mission, args: argparse.Namespace, progress: bool) -> tuple
                 thread.start()
                 urls = [ep.pty_link for ep in server.endpoints]
                 fleet = R.ThreadedFleet(mission, urls, world=world,
-                                        log=log.writer if log else None)
+                                        log=log.writer if log else None, params=params)
                 kind = "emulated, real time over pseudo-terminals"
             else:
-                fleet = R.LockstepFleet(mission, faults=faults, on_raw=on_raw)
+                fleet = R.LockstepFleet(mission, params, faults=faults, on_raw=on_raw)
                 kind = "emulated, lock-step"
         total = int(round(mission.duration_s / mission.t0_s))
         start = time.monotonic()
