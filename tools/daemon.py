@@ -114,7 +114,7 @@ class Daemon:
         try:
             bus = FL.Bus(cfg.fleet, cfg.bus)
         except Exception as exc:  # zenoh.ZError: an endpoint in use, a bad locator …
-            raise ToolError(f"zenoh: {exc}") from None
+            raise ToolError(f"zenoh: {_zenoh_error(exc)}") from None
         self.attach(robot, bus)
 
     def attach(self, robot: Any, bus: Any) -> None:
@@ -580,3 +580,8 @@ def run(args: argparse.Namespace) -> int:
         for sig, handler in previous.items():
             signal.signal(sig, handler)
     return 0
+
+
+def _zenoh_error(exc: BaseException) -> str:
+    """Zenoh's message without the Rust source locations it appends."""
+    return str(exc).split(" at /")[0].replace(": [", ": ").rstrip(".[ ") or type(exc).__name__

@@ -33,19 +33,31 @@ from p3dx.tools.cli import ToolError
 _END_MODES = ("done", "stopped", "estop", "idle")
 
 
-def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--config", metavar="FILE",
+def _common(p: argparse.ArgumentParser, defaults: bool) -> None:
+    """The options of every action; accepted before the action and after it."""
+
+    def d(value: Any) -> Any:
+        return value if defaults else argparse.SUPPRESS
+
+    p.add_argument("--config", metavar="FILE", default=d(None),
                    help="fleet YAML (fleet, zenoh) or a daemon config to reach the fleet by")
-    p.add_argument("--fleet", help="fleet name (overrides the config's)")
-    p.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
+    p.add_argument("--fleet", default=d(None), help="fleet name (overrides the config's)")
+    p.add_argument("--connect", action="append", default=d([]), metavar="ENDPOINT",
                    help="Zenoh endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeat)")
-    p.add_argument("--listen", action="append", default=[], metavar="ENDPOINT",
+    p.add_argument("--listen", action="append", default=d([]), metavar="ENDPOINT",
                    help="Zenoh endpoint to listen on (default none)")
-    p.add_argument("--scouting", action="store_true", help="multicast scouting on")
-    p.add_argument("--timeout", type=float, default=2.0, metavar="S",
+    p.add_argument("--scouting", action="store_true", default=d(False),
+                   help="multicast scouting on")
+    p.add_argument("--timeout", type=float, default=d(2.0), metavar="S",
                    help="wait this long for the robots to be seen and to acknowledge")
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    _common(p, True)
     sub = p.add_subparsers(dest="action", metavar="ACTION", required=True)
-    s = sub.add_parser("start", help="send a mission and watch it")
+    common = argparse.ArgumentParser(add_help=False)
+    _common(common, False)
+    s = sub.add_parser("start", help="send a mission and watch it", parents=[common])
     s.add_argument("mission", help="mission YAML")
     s.add_argument("--in", dest="delay", type=float, default=2.0, metavar="S",
                    help="start the mission S seconds from now (default 2)")
@@ -53,11 +65,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     s.add_argument("--detach", action="store_true", help="send and return; do not watch")
     s.add_argument("--force", action="store_true",
                    help="start even if some of the mission's robots are not seen")
-    sub.add_parser("stop", help="stop the mission (robots stop, motors stay on)")
-    sub.add_parser("estop", help="emergency stop every robot (E_STOP at the maximum deceleration)")
-    st = sub.add_parser("status", help="show every robot's state and events live")
+    sub.add_parser("stop", help="stop the mission (robots stop, motors stay on)",
+                   parents=[common])
+    sub.add_parser("estop", help="emergency stop every robot (E_STOP at the maximum "
+                                 "deceleration)", parents=[common])
+    st = sub.add_parser("status", help="show every robot's state and events live",
+                        parents=[common])
     st.add_argument("--once", action="store_true", help="print one table and return")
-    f = sub.add_parser("formation", help="change the formation of the running mission")
+    f = sub.add_parser("formation", help="change the formation of the running mission",
+                       parents=[common])
     f.add_argument("shape", help="a mission-file shape, e.g. \"{column: {spacing_m: 0.8}}\"")
     f.add_argument("--in", dest="delay", type=float, default=1.0, metavar="S",
                    help="change S seconds from now (default 1)")
@@ -246,7 +262,7 @@ def _open(args: argparse.Namespace) -> tuple[Any, Watcher, str]:
     try:
         bus = Bus(fleet, bus_cfg)
     except Exception as exc:  # zenoh.ZError
-        raise ToolError(f"zenoh: {exc}") from None
+        raise ToolError(f"zenoh: {_zenoh_error(exc)}") from None
     return bus, Watcher(bus, fleet), fleet
 
 
@@ -411,3 +427,8 @@ def load_mission_text(text: str, source: str) -> Any:
         return mission_from_text(text, source)
     except MissionError as exc:
         raise ToolError(str(exc)) from None
+
+
+def _zenoh_error(exc: BaseException) -> str:
+    """Zenoh's message without the Rust source locations it appends."""
+    return str(exc).split(" at /")[0].replace(": [", ": ").rstrip(".[ ") or type(exc).__name__
