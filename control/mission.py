@@ -515,6 +515,18 @@ class MissionController:
         self._window = np.linspace(-1.0, 1.0, 11)
         self._tabulate()
 
+    def change_formation(self, mission: Mission) -> None:
+        """Take ``mission``'s formation schedule from now on (a fleet's formation change).
+        A different reference object is tabulated again (a few ms per minute of mission)."""
+        if mission.n_robots != self.m.n_robots:
+            raise ValueError(f"change_formation: {mission.n_robots} robots, the controller has "
+                             f"{self.m.n_robots}")
+        old = self.m
+        self.m = mission
+        if mission.reference is not old.reference:
+            self._tabulate()
+            self._goals = self._hold_goals()
+
     def _heading_of(self, t: FloatArray) -> FloatArray:
         """The reference heading averaged over t +- heading_smoothing_s (the reference is known
         ahead, so the average has no lag: on a line or an arc it is the heading itself)."""

@@ -652,8 +652,7 @@ class FormationRole:
         self.view = self._view(mission)
         for ctl in (self.controller, self._spare):
             if ctl is not None:
-                # The controller reads the schedule from its mission at every step.
-                ctl.m = self.view
+                ctl.change_formation(self.view)
 
     # -- the step ---------------------------------------------------------------------------
 

@@ -63,7 +63,8 @@ def axle_start(start: tuple[float, float, float], a: float) -> tuple[float, floa
     return (x - a * math.cos(yaw), y - a * math.sin(yaw), yaw)
 
 
-def _offset(state: RobotState, a: float) -> tuple[float, float, float, float, float]:
+def offset_state(state: RobotState, a: float) -> tuple[float, float, float, float, float]:
+    """The controlled point's (x, y, psi, u, w) from a driver state of the axle centre."""
     return (state.x + a * math.cos(state.yaw), state.y + a * math.sin(state.yaw), state.yaw,
             state.v, state.w)
 
@@ -187,7 +188,7 @@ class LockstepFleet:
         for d in self.drivers:
             d.take_events()
         a = [p.a_m for p in self.params]
-        measured = np.array([_offset(s, ai) for s, ai in zip(states, a, strict=True)])  # type: ignore[arg-type]
+        measured = np.array([offset_state(s, ai) for s, ai in zip(states, a, strict=True)])  # type: ignore[arg-type]
         return Cycle(self.now, measured, self._truth_at_measurement(), states)  # type: ignore[arg-type]
 
     def _truth_at_measurement(self) -> FloatArray:
@@ -292,7 +293,7 @@ class ThreadedFleet:
                 states.append(robot.state)
         self._seen = [s.seq for s in states]
         a = [p.a_m for p in self.params]
-        measured = np.array([_offset(s, ai) for s, ai in zip(states, a, strict=True)])
+        measured = np.array([offset_state(s, ai) for s, ai in zip(states, a, strict=True)])
         truth = self.world.true_states() if self.world is not None else None
         return Cycle(time.monotonic(), measured, truth, states)
 
@@ -365,4 +366,5 @@ def run_mission(mission: Mission, fleet: Fleet, *,
     return MissionRun(record, list(fleet.names))
 
 
-__all__ = ["Cycle", "Fleet", "FleetError", "LockstepFleet", "MissionRun", "run_mission"]
+__all__ = ["Cycle", "Fleet", "FleetError", "LockstepFleet", "MissionRun", "ThreadedFleet",
+           "axle_start", "offset_state", "run_mission"]

@@ -221,12 +221,12 @@ class Daemon:
 
     def _on_sip(self, st: Any) -> None:
         from p3dx import fleet as FL
-        from p3dx.fleet_run import _offset
+        from p3dx.fleet_run import offset_state
 
         wall_offset = time.time() - time.monotonic()
         t_sip = st.t + wall_offset
         self._last_sip_wall = t_sip
-        own = _offset(st, self._a)
+        own = offset_state(st, self._a)
         decision = None
         leader_name = None
         t_use = None
