@@ -18,7 +18,6 @@ from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
-import yaml
 from numpy.typing import NDArray
 
 from . import formation as F
@@ -449,17 +448,9 @@ def parse_mission(data: Any, source: str = "<mission>") -> Mission:
 
 
 def load_mission(path: str | Path) -> Mission:
-    p = Path(path)
-    try:
-        text = p.read_text()
-    except OSError as exc:
-        raise MissionError(f"{p}: cannot read the mission file ({exc.strerror})") from None
-    try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        where = f":{mark.line + 1}" if mark is not None else ""
-        raise MissionError(f"{p}{where}: not valid YAML ({getattr(exc, 'problem', exc)})") from None
+    from p3dx.paths import read_yaml
+
+    data, p = read_yaml(path, MissionError, "mission file")
     return parse_mission(data, str(p))
 
 

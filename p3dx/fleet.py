@@ -942,18 +942,9 @@ def parse_daemon_config(data: Any, source: str = "<config>",
 
 
 def load_daemon_config(path: str | Path) -> DaemonConfig:
-    p = Path(path)
-    try:
-        text = p.read_text()
-    except OSError as exc:
-        raise ConfigError(f"{p}: cannot read the config ({exc.strerror})") from None
-    try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        where = f":{mark.line + 1}" if mark is not None else ""
-        raise ConfigError(f"{p}{where}: not valid YAML ({getattr(exc, 'problem', exc)})") \
-            from None
+    from p3dx.paths import read_yaml
+
+    data, p = read_yaml(path, ConfigError, "config")
     return parse_daemon_config(data, str(p), p.parent)
 
 
