@@ -8,6 +8,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
+from hypothesis import given
+from hypothesis import strategies as st
 
 from p3dx.control import model as M
 from p3dx.control.mission import (
@@ -182,3 +184,14 @@ def test_pair_mission_gives_the_followers_row_of_the_whole_formation() -> None:
             assert one.uc[0] == pytest.approx(res.uc[0], abs=1e-9)
         x = M.step(x, np.stack([res.uc, res.wc], -1), theta, a, m.t0_s)
         x[:, 3:] += rng.normal(0, 0.002, (n, 2))
+
+
+@given(st.floats(-50, 50), st.floats(-50, 50), st.floats(-math.pi, math.pi),
+       st.floats(0.05, 0.5))
+def test_axle_start_and_offset_point_are_inverse(x: float, y: float, yaw: float, a: float) -> None:
+    from p3dx.control.mission import offset_states
+    from p3dx.fleet_run import axle_start
+
+    axle = axle_start((x, y, yaw), a)
+    back = offset_states(np.array([axle]), np.zeros(1), np.zeros(1), a)[0]
+    assert back[:3] == pytest.approx((x, y, yaw), abs=1e-9)
