@@ -934,9 +934,25 @@ def _sip_layout(count: int, k: int) -> struct.Struct:
 _SIP_AT: dict[tuple[int, int], tuple[struct.Struct, tuple[None, ...]]] = {}
 
 
-#: (frame count byte, sonar count) -> (layout from the ID byte on, sonar count, tail of Nones
-#: and empty extra) for SIPs whose layout fills the frame exactly: the decoder's fast path
-_SIP_BY_FRAME: dict[tuple[int, int], tuple[struct.Struct, int, tuple[Any, ...]]] = {}
+#: (frame count byte, sonar count) -> (layout from the ID byte on, a function that makes the
+#: Sip from the unpacked values) for SIPs whose layout fills the frame exactly: the decoder's
+#: fast path
+_SIP_BY_FRAME: dict[tuple[int, int], tuple[struct.Struct, Any]] = {}
+
+
+def _sip_builder(n_sonar: int, k: int) -> Any:
+    """A function from a SIP layout's values to the Sip, written out for this shape.
+
+    One tuple display with plain indexing: building the Sip this way costs a third of
+    slicing and concatenating, and SIP decoding is the hot path of logs and the driver.
+    """
+    items = [f"v[{i}]" for i in range(11)]
+    pairs = "".join(f"(v[{12 + 2 * j}], v[{13 + 2 * j}]), " for j in range(n_sonar))
+    items.append(f"({pairs})")
+    items += [f"v[{12 + 2 * n_sonar + i}]" for i in range(k)]
+    items += ["None"] * (len(SIP_TAIL) - k) + ["b''"]
+    source = f"lambda v: _new(Sip, ({', '.join(items)}))"
+    return eval(source, {"_new": tuple.__new__, "Sip": Sip})  # noqa: S307 - our own text
 
 
 def _learn_sip_shape(count: int, n_sonar: int) -> None:
@@ -944,7 +960,7 @@ def _learn_sip_shape(count: int, n_sonar: int) -> None:
     k = _TAIL_FIT[rest] if rest < len(_TAIL_FIT) else len(SIP_TAIL)
     layout = struct.Struct("<B" + _sip_layout(n_sonar, k).format[1:])
     if layout.size == count - 2:
-        _SIP_BY_FRAME[(count, n_sonar)] = (layout, n_sonar, _NONE_TAIL[k:] + (b"",))
+        _SIP_BY_FRAME[(count, n_sonar)] = (layout, _sip_builder(n_sonar, k))
 
 
 def _decode_sip_at(buf: bytearray, offset: int, n: int) -> Sip | None:
@@ -1391,15 +1407,7 @@ class Decoder:
                     if m & 1:
                         c ^= buf[end - 3]
                     if c == (buf[end - 2] << 8) | buf[end - 1]:
-                        layout, n_sonar, suffix = shape
-                        v = layout.unpack_from(buf, pos + 3)
-                        if n_sonar:
-                            it = iter(v[12 : 12 + 2 * n_sonar])
-                            sonar = tuple(zip(it, it, strict=False))
-                            out.append(_tuple_new(Sip, v[:11] + (sonar,)
-                                                  + v[12 + 2 * n_sonar :] + suffix))
-                        else:
-                            out.append(_tuple_new(Sip, v[:11] + ((),) + v[12:] + suffix))
+                        out.append(shape[1](shape[0].unpack_from(buf, pos + 3)))
                         frames += 1
                         pos = end
                         continue
