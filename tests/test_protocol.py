@@ -409,3 +409,13 @@ def test_packet_fields_are_json_ready() -> None:
     assert P.packet_name(sip) == "SIP"
     assert P.packet_name(P.Vel(1)) == "VEL"
     assert P.packet_name(P.EStop()) == "E_STOP"
+
+
+@given(st.lists(sips(), min_size=1, max_size=6))
+@settings(max_examples=150)
+def test_fast_path_gives_the_same_sips_as_the_general_one(batch: list[P.Sip]) -> None:
+    stream = b"".join(s.encode() for s in batch)
+    first = P.Decoder().feed(stream)  # learns the shapes (general path)
+    again = P.Decoder().feed(stream)  # known shapes: the fast path
+    assert first == again == [P.decode_packet(s.encode()) for s in batch] == batch
+    assert all(type(s) is P.Sip for s in again)
