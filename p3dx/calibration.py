@@ -437,7 +437,8 @@ def effective_inputs(shaped_t: FloatArray, shaped_v: FloatArray, starts: FloatAr
                      rate: float, points: int = 50) -> FloatArray:
     """The constant input over each ``[start, start + dt)`` that moves a first-order row
     ``y' = -rate*y + c*v(t)`` exactly as the shaped setpoint ``v(t)`` does: ``v`` weighted by
-    ``rate*exp(-rate*(dt - s))/(1 - exp(-rate*dt))`` (midpoint rule, ``points`` per interval)."""
+    ``rate*exp(-rate*(dt - s))/(1 - exp(-rate*dt))`` (midpoint rule, ``points`` per interval:
+    exact for constant and linear pieces, O((dt/points)^2) at a ramp corner between points)."""
     s = (np.arange(points) + 0.5) * (dt / points)
     weights = np.exp(-rate * (dt - s))
     weights /= weights.sum()

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from p3dx import calibration as C
@@ -255,6 +255,7 @@ def test_ramps_move_at_their_limits(steps: list[tuple[float, int]], accel: float
 @settings(max_examples=40, deadline=None)
 @given(st.floats(1.0, 12.0), st.lists(st.floats(-1.0, 1.0), min_size=3, max_size=3),
        st.floats(0.005, 0.095), st.floats(-1.0, 1.0))
+@example(rate=4.0, values=[0.0, 0.0, 1.0], corner=0.09375, y0=0.0)  # a corner between points
 def test_effective_input_is_the_exact_hold_equivalent(rate: float, values: list[float],
                                                       corner: float, y0: float) -> None:
     """A first-order row driven by a setpoint with a corner inside the interval ends where
@@ -275,7 +276,10 @@ def test_effective_input_is_the_exact_hold_equivalent(rate: float, values: list[
         k4 = rate * (np.interp(t + h, bt, bv) - (y + h * k3))
         y += h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
     p = math.exp(-rate * dt)
-    assert p * y0 + (1 - p) * eff == pytest.approx(y, abs=2e-5)
+    # The midpoint rule (200 points) is exact for smooth setpoints and misses by O(h^2) at a
+    # ramp corner between two of its points: up to about 2e-5 of a unit step (seen at
+    # corner = 0.09375, rate 4); 1e-4 still fails any real error of the weighting.
+    assert p * y0 + (1 - p) * eff == pytest.approx(y, abs=1e-4)
 
 
 # ---------------------------------------------------------------------------------------------
