@@ -395,7 +395,8 @@ tick = time.monotonic()
 while True:
     t = time.time()
     writer.message("/counter", t, {"i": i}, EVENT)
-    print(i, repr(t), flush=True)
+    sys.stdout.write(f"{i} {t!r}\n")  # one write per line: a kill cannot split it
+    sys.stdout.flush()
     i += 1
     tick += 0.01
     time.sleep(max(0.0, tick - time.monotonic()))
@@ -418,10 +419,10 @@ def test_sigkilled_writer_loses_at_most_about_a_second(tmp_path: Path) -> None:
         out, _ = child.communicate(timeout=10)
     assert child.returncode == -signal.SIGKILL
     written = {}
-    for line in out.splitlines(keepends=True):
-        if line.endswith("\n"):
-            i, t = line.split()
-            written[int(i)] = float(t)
+    for line in out.split("\n")[:-1]:  # the text after the last newline may be cut short
+        parts = line.split()
+        if len(parts) == 2:
+            written[int(parts[0])] = float(parts[1])
     last_written = max(written)
     assert last_written > 150  # the child ran for its ~2.5 s
 
