@@ -600,14 +600,14 @@ class World:
 
     def true_poses(self, now: float | None = None) -> np.ndarray:
         """(N, 3): each robot's axle centre in the world (x m, y m, yaw rad) at ``now``
-        (default: the latest time the world has seen)."""
-        t = self._now if now is None else now
-        return np.array([fw.true_pose(t) for fw in self.firmwares])
+        (default: as each firmware last left it, without integrating: safe to read from
+        another thread while a `Server` runs the world)."""
+        return np.array([fw.true_pose(now) for fw in self.firmwares])
 
     def true_states(self, now: float | None = None) -> np.ndarray:
-        """(N, 5): each robot's offset-point state of eq. (1), (x, y, psi, u, w)."""
-        t = self._now if now is None else now
-        return np.array([fw.true_state(t) for fw in self.firmwares])
+        """(N, 5): each robot's offset-point state of eq. (1), (x, y, psi, u, w), at ``now``
+        (default: as each firmware last left it, as `true_poses`)."""
+        return np.array([fw.true_state(now) for fw in self.firmwares])
 
     def _run(self, i: int, now: float) -> bytes:
         """Deliver robot ``i``'s delayed input and produce its output in time order."""

@@ -296,8 +296,7 @@ class ThreadedFleet:
         measured = np.array([offset_state(s, ai) for s, ai in zip(states, a, strict=True)])
         # The plant as the firmware last left it (no integration from this thread: the
         # server thread owns the world): that is its state when it sent the SIP just read.
-        truth = (np.array([fw.true_state() for fw in self.world.firmwares])
-                 if self.world is not None else None)
+        truth = self.world.true_states() if self.world is not None else None
         return Cycle(time.monotonic(), measured, truth, states)
 
     def command(self, uc: FloatArray, wc: FloatArray) -> None:
