@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
@@ -225,12 +225,10 @@ class _Fields:
             import difflib
 
             key = str(unknown[0])
-            close = difflib.get_close_matches(key, [str(k) for k in self.used | _KNOWN], n=1)
+            close = difflib.get_close_matches(key, [str(k) for k in self.used], n=1)
             hint = f" (did you mean {close[0]!r}?)" if close else ""
             self.fail(key, f"unknown field{hint}")
 
-
-_KNOWN: set[str] = set()
 
 
 def _kind(value: Any) -> str:
@@ -750,5 +748,3 @@ def offset_states(axle_xy_yaw: FloatArray, u: FloatArray, w: FloatArray,
     out[:, 4] = w
     return out
 
-
-StateSource = Callable[[int], FloatArray]

@@ -291,4 +291,6 @@ def run(args: argparse.Namespace) -> int:
             print(f"  plot: {args.plot}")
     if args.log and not args.json:
         print(f"  log: {args.log}")
-    return 0 if all(math.isfinite(v) for v in [metrics["ss_max_mm"] or 0.0]) else 1
+    # A run whose errors are not finite diverged: say so in the exit status too.
+    ss = metrics["ss_max_mm"]
+    return 1 if ss is not None and not math.isfinite(ss) else 0
