@@ -734,17 +734,3 @@ def mission_metrics(mission: Mission, rec: RunRecord, names: Sequence[str]) -> d
         "paper_error_mm": mission.paper_error_mm,
         "robots": per_robot,
     }
-
-
-def offset_states(axle_xy_yaw: FloatArray, u: FloatArray, w: FloatArray,
-                  a: FloatArray) -> FloatArray:
-    """Offset-point states ``(N, 5)`` from axle poses ``(N, 3)`` and body velocities."""
-    p = np.asarray(axle_xy_yaw, float)
-    out = np.empty((len(p), 5))
-    out[:, 0] = p[:, 0] + a * np.cos(p[:, 2])
-    out[:, 1] = p[:, 1] + a * np.sin(p[:, 2])
-    out[:, 2] = p[:, 2]
-    out[:, 3] = u
-    out[:, 4] = w
-    return out
-

@@ -23,6 +23,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from p3dx.control.mission import Mission, MissionController, RunRecord
+from p3dx.control.model import axle_pose
 from p3dx.driver import DriverCore, RobotState
 from p3dx.emulator import Faults, RobotSpec, World
 from p3dx.params import RobotParams, builtin_params
@@ -59,8 +60,8 @@ class Fleet(Protocol):
 
 def axle_start(start: tuple[float, float, float], a: float) -> tuple[float, float, float]:
     """The axle-centre pose whose offset point ``a`` ahead is at ``start``."""
-    x, y, yaw = start
-    return (x - a * math.cos(yaw), y - a * math.sin(yaw), yaw)
+    x, y, yaw = axle_pose(start, a).tolist()
+    return (x, y, yaw)
 
 
 def offset_state(state: RobotState, a: float) -> tuple[float, float, float, float, float]:

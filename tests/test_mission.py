@@ -189,9 +189,10 @@ def test_pair_mission_gives_the_followers_row_of_the_whole_formation() -> None:
 @given(st.floats(-50, 50), st.floats(-50, 50), st.floats(-math.pi, math.pi),
        st.floats(0.05, 0.5))
 def test_axle_start_and_offset_point_are_inverse(x: float, y: float, yaw: float, a: float) -> None:
-    from p3dx.control.mission import offset_states
-    from p3dx.fleet_run import axle_start
+    from types import SimpleNamespace
 
-    axle = axle_start((x, y, yaw), a)
-    back = offset_states(np.array([axle]), np.zeros(1), np.zeros(1), a)[0]
-    assert back[:3] == pytest.approx((x, y, yaw), abs=1e-9)
+    from p3dx.fleet_run import axle_start, offset_state
+
+    ax, ay, ayaw = axle_start((x, y, yaw), a)
+    state = SimpleNamespace(x=ax, y=ay, yaw=ayaw, v=0.3, w=-0.2)  # what a RobotState offers
+    assert offset_state(state, a) == pytest.approx((x, y, yaw, 0.3, -0.2), abs=1e-9)
