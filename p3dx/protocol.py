@@ -909,35 +909,12 @@ _TAIL_RANGES = {
     "B": (0, 255), "b": (-128, 127), "H": (0, 0xFFFF), "h": (-32768, 32767), "I": (0, 2**32 - 1),
 }
 _SONAR_READING = struct.Struct("<BH")
-# Cumulative tail prefixes: after k fields present, the struct of all of them together.
-_TAIL_PREFIX = [struct.Struct("<" + "".join(fmt for _, fmt in SIP_TAIL[:k]))
-                for k in range(len(SIP_TAIL) + 1)]
-_NONE_TAIL = (None,) * len(SIP_TAIL)
-
-
-_TAIL_SIZES = [st.size for st in _TAIL_PREFIX]
+#: bytes taken by the first k tail fields, k = 0..14
+_TAIL_SIZES = [struct.calcsize("<" + "".join(fmt for _, fmt in SIP_TAIL[:k]))
+               for k in range(len(SIP_TAIL) + 1)]
 #: number of whole tail fields that fit in ``rest`` bytes after the sonar readings
 _TAIL_FIT = [max(k for k, size in enumerate(_TAIL_SIZES) if size <= rest)
              for rest in range(_TAIL_SIZES[-1] + 1)]
-_SIP_LAYOUTS: dict[tuple[int, int], struct.Struct] = {}
-_tuple_new = tuple.__new__
-
-
-def _sip_layout(count: int, k: int) -> struct.Struct:
-    layout = struct.Struct("<HHhhhBHhHBB" + "BH" * count
-                           + "".join(fmt for _, fmt in SIP_TAIL[:k]))
-    _SIP_LAYOUTS[(count, k)] = layout
-    return layout
-
-
-#: (count, k) -> (layout from the ID byte on, the None-filled tail after k fields)
-_SIP_AT: dict[tuple[int, int], tuple[struct.Struct, tuple[None, ...]]] = {}
-
-
-#: (frame count byte, sonar count) -> (layout from the ID byte on, a function that makes the
-#: Sip from the unpacked values) for SIPs whose layout fills the frame exactly: the decoder's
-#: fast path
-_SIP_BY_FRAME: dict[tuple[int, int], tuple[struct.Struct, Any]] = {}
 
 
 def _sip_builder(n_sonar: int, k: int) -> Any:
@@ -955,35 +932,48 @@ def _sip_builder(n_sonar: int, k: int) -> Any:
     return eval(source, {"_new": tuple.__new__, "Sip": Sip})  # noqa: S307 - our own text
 
 
+#: (sonar count, tail fields present) -> (struct of the ID byte and the data, Sip builder)
+_SIP_SHAPES: dict[tuple[int, int], tuple[struct.Struct, Any]] = {}
+
+
+def _sip_shape(n_sonar: int, k: int) -> tuple[struct.Struct, Any]:
+    shape = _SIP_SHAPES.get((n_sonar, k))
+    if shape is None:
+        layout = struct.Struct("<BHHhhhBHhHBB" + "BH" * n_sonar
+                               + "".join(fmt for _, fmt in SIP_TAIL[:k]))
+        shape = _SIP_SHAPES[(n_sonar, k)] = (layout, _sip_builder(n_sonar, k))
+    return shape
+
+
+#: (frame count byte, sonar count) -> the shape of SIPs whose layout fills the frame exactly:
+#: the decoder's fast path
+_SIP_BY_FRAME: dict[tuple[int, int], tuple[struct.Struct, Any]] = {}
+
+
+def _tail_fit(rest: int) -> int:
+    """How many whole tail fields fit in ``rest`` bytes after the sonar readings."""
+    return _TAIL_FIT[rest] if rest < len(_TAIL_FIT) else len(SIP_TAIL)
+
+
 def _learn_sip_shape(count: int, n_sonar: int) -> None:
-    rest = count - 3 - 19 - 3 * n_sonar
-    k = _TAIL_FIT[rest] if rest < len(_TAIL_FIT) else len(SIP_TAIL)
-    layout = struct.Struct("<B" + _sip_layout(n_sonar, k).format[1:])
-    if layout.size == count - 2:
-        _SIP_BY_FRAME[(count, n_sonar)] = (layout, _sip_builder(n_sonar, k))
+    shape = _sip_shape(n_sonar, _tail_fit(count - 3 - 19 - 3 * n_sonar))
+    if shape[0].size == count - 2:
+        _SIP_BY_FRAME[(count, n_sonar)] = shape
 
 
-def _decode_sip_at(buf: bytearray, offset: int, n: int) -> Sip | None:
-    """Fast path of :func:`decode_sip`: ``n`` data bytes read in place; None if malformed."""
-    count = buf[offset + 18]
-    rest = n - 19 - 3 * count
+def _decode_sip_at(buf: bytes | bytearray, offset: int, n: int) -> Sip | None:
+    """The SIP whose ID byte is at ``offset - 1`` and ``n`` data bytes follow, read in place;
+    None if its sonar count does not fit."""
+    n_sonar = buf[offset + 18]
+    rest = n - 19 - 3 * n_sonar
     if rest < 0:
         return None
-    k = _TAIL_FIT[rest] if rest < len(_TAIL_FIT) else len(SIP_TAIL)
-    shape = _SIP_AT.get((count, k))
-    if shape is None:
-        shape = _SIP_AT[(count, k)] = (
-            struct.Struct("<B" + _sip_layout(count, k).format[1:]), _NONE_TAIL[k:])
-    layout, nones = shape
-    v = layout.unpack_from(buf, offset - 1)
-    size = layout.size - 1
-    extra = bytes(buf[offset + size : offset + n]) if size < n else b""
-    if count:
-        end = 12 + 2 * count
-        it = iter(v[12:end])
-        sonar = tuple(zip(it, it, strict=False))
-        return _tuple_new(Sip, v[:11] + (sonar,) + v[end:] + nones + (extra,))
-    return _tuple_new(Sip, v[:11] + ((),) + v[12:] + nones + (extra,))
+    layout, build = _sip_shape(n_sonar, _tail_fit(rest))
+    sip = build(layout.unpack_from(buf, offset - 1))
+    if layout.size - 1 < n:
+        # Trailing bytes that make no whole field: kept, so that encode() is exact.
+        sip = sip._replace(extra=bytes(buf[offset + layout.size - 1 : offset + n]))
+    return sip
 
 
 def decode_sip(packet_id: int, data: bytes) -> Sip:
@@ -991,19 +981,10 @@ def decode_sip(packet_id: int, data: bytes) -> Sip:
     n = len(data)
     if n < 19:
         raise ProtocolError(f"SIP data is {n} bytes, the core needs 19")
-    count = data[18]
-    pos = 19 + 3 * count
-    if pos > n:
-        raise ProtocolError(f"SIP says {count} sonar readings, only {n - 19} bytes follow")
-    rest = n - pos
-    k = _TAIL_FIT[rest] if rest < len(_TAIL_FIT) else len(SIP_TAIL)
-    # One struct for the whole packet, cached by shape: SIP decoding is the hot path.
-    layout = _SIP_LAYOUTS.get((count, k)) or _sip_layout(count, k)
-    v = layout.unpack_from(data)
-    end = 11 + 2 * count
-    sonar = tuple(zip(v[11:end:2], v[12:end:2], strict=False)) if count else ()
-    extra = bytes(data[layout.size :]) if layout.size < n else b""
-    return _tuple_new(Sip, (packet_id, *v[:10], sonar, *v[end:], *_NONE_TAIL[k:], extra))
+    sip = _decode_sip_at(bytes((packet_id,)) + bytes(data), 1, n)
+    if sip is None:
+        raise ProtocolError(f"SIP says {data[18]} sonar readings, only {n - 19} bytes follow")
+    return sip
 
 
 def encode_sip_body(sip: Sip) -> bytes:
@@ -1015,13 +996,9 @@ def encode_sip_body(sip: Sip) -> bytes:
     count = len(sonar)
     if (sip.packet_id == 0x32 or sip.packet_id == 0x33) and count <= 80 and (
             k == len(SIP_TAIL) or tail[k:].count(None) == len(SIP_TAIL) - k):
-        shape = _SIP_AT.get((count, k))
-        if shape is None:
-            shape = _SIP_AT[(count, k)] = (
-                struct.Struct("<B" + _sip_layout(count, k).format[1:]), _NONE_TAIL[k:])
         flat = [v for reading in sonar for v in reading] if count else ()
         try:
-            return shape[0].pack(*sip[:11], count, *flat, *tail[:k]) + sip.extra
+            return _sip_shape(count, k)[0].pack(*sip[:11], count, *flat, *tail[:k]) + sip.extra
         except struct.error:
             pass
     return _encode_sip_body_checked(sip)
