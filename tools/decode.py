@@ -37,32 +37,29 @@ def parse_hex(text: str, name: str) -> bytes:
 
 
 class SiConverter:
-    """Adds SI values to decoded fields, using the robot's conversion factors."""
+    """Adds SI values to decoded fields, with the robot's own conversions (`RobotParams`)."""
 
-    def __init__(self, dist_mm_per_unit: float, angle_rad_per_unit: float, diff_per_mm: float):
-        self.dist = dist_mm_per_unit
-        self.angle = angle_rad_per_unit
-        self.diff = diff_per_mm
+    def __init__(self, params: Any) -> None:
+        self.params = params
 
     @classmethod
     def for_subtype(cls, subtype: str) -> SiConverter:
         from p3dx.params import builtin_params
 
-        params = builtin_params(subtype)
-        return cls(params.dist_conv_factor, params.angle_conv_factor, params.diff_conv_factor)
+        return cls(builtin_params(subtype))
 
     def si(self, packet: Any) -> dict[str, float]:
+        prm = self.params
         if isinstance(packet, P.Sip):
-            left, right = packet.l_vel / 1000, packet.r_vel / 1000
+            left, right = prm.vel_units_to_mps(packet.l_vel), prm.vel_units_to_mps(packet.r_vel)
+            v, w = prm.body_velocity(left, right)
             if packet.rotvel is not None:
                 w = math.radians(packet.rotvel / 10)
-            else:
-                w = (packet.r_vel - packet.l_vel) / 2 * self.diff
             out = {
-                "x_m": (packet.xpos & 0x7FFF) * self.dist / 1000,
-                "y_m": (packet.ypos & 0x7FFF) * self.dist / 1000,
-                "yaw_rad": packet.thpos * self.angle,
-                "v_mps": (left + right) / 2, "w_radps": w, "left_mps": left, "right_mps": right,
+                "x_m": prm.pos_units_to_m(packet.xpos & 0x7FFF),
+                "y_m": prm.pos_units_to_m(packet.ypos & 0x7FFF),
+                "yaw_rad": prm.heading_units_to_rad(packet.thpos),
+                "v_mps": v, "w_radps": w, "left_mps": left, "right_mps": right,
                 "battery_v": packet.battery / 10,
             }
             if packet.battery_x10 is not None:
