@@ -183,6 +183,12 @@ class Limits:
     #: "config" (the robot's CONFIG packet) or "params" (no CONFIG reply)
     source: str
 
+    def ramps_at_top(self) -> dict[str, float]:
+        """`DriverCore.set_limits` arguments that open the firmware's acceleration ramps to
+        their Top values: what eq. (23) and the calibration assume (a command acts at once)."""
+        return {"trans_accel": self.trans_accel_top_mps2, "trans_decel": self.trans_accel_top_mps2,
+                "rot_accel": self.rot_accel_top_radps2, "rot_decel": self.rot_accel_top_radps2}
+
     @classmethod
     def from_params(cls, p: RobotParams) -> Limits:
         """ARIA without a CONFIG reply: absolute maxima from the params file (MaxVelocity,

@@ -164,11 +164,7 @@ class LockstepFleet:
         for drv in self.drivers:
             lim = drv.limits
             assert lim is not None
-            # eq. (23) assumes the command acts at once: open the firmware's ramps fully.
-            drv.set_limits(trans_accel=lim.trans_accel_top_mps2,
-                           trans_decel=lim.trans_accel_top_mps2,
-                           rot_accel=lim.rot_accel_top_radps2,
-                           rot_decel=lim.rot_accel_top_radps2, now=self.now)
+            drv.set_limits(**lim.ramps_at_top(), now=self.now)
             drv.enable_motors(self.now)
         self.params = [d.params for d in self.drivers]  # type: ignore[misc]
         self.limits = [(d.limits.trans_vel_max_mps, d.limits.rot_vel_max_radps)  # type: ignore[union-attr]
@@ -258,11 +254,7 @@ class ThreadedFleet:
             self.close()
             raise
         for robot in self.robots:
-            lim = robot.limits
-            robot.set_limits(trans_accel=lim.trans_accel_top_mps2,
-                             trans_decel=lim.trans_accel_top_mps2,
-                             rot_accel=lim.rot_accel_top_radps2,
-                             rot_decel=lim.rot_accel_top_radps2)
+            robot.set_limits(**robot.limits.ramps_at_top())
             robot.enable_motors()
         self.params = [r.params for r in self.robots]
         self.limits = [(r.limits.trans_vel_max_mps, r.limits.rot_vel_max_radps)

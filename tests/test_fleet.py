@@ -20,6 +20,7 @@ from hypothesis import strategies as st
 from p3dx import fleet as FL
 from p3dx.control import model as M
 from p3dx.control.mission import MissionController, MissionError, load_mission
+from p3dx.driver import Limits
 from p3dx.params import builtin_params
 from p3dx.paths import fixture
 
@@ -500,8 +501,9 @@ def test_bus_publishes_states_and_tracks_liveliness() -> None:
 
 class FakeRobot:
     def __init__(self) -> None:
-        self.limits = SimpleNamespace(trans_vel_max_mps=1.2, rot_vel_max_radps=5.2,
-                                      trans_accel_top_mps2=2.0, rot_accel_top_radps2=5.2)
+        self.limits = dataclasses.replace(
+            Limits.from_params(PARAMS), trans_vel_max_mps=1.2, rot_vel_max_radps=5.2,
+            trans_accel_top_mps2=2.0, rot_accel_top_radps2=5.2)
         self.params = PARAMS
         self.calls: list[tuple] = []
         self.last_tx_time = 0.0

@@ -258,9 +258,7 @@ def log_state(log: Any, name: str, t: float, st: Any) -> None:
 
 def prepare(link: Any) -> None:
     """Open the firmware's ramps fully, switch the motors on, start odometry at (0, 0, 0)."""
-    lim = link.limits
-    link.set_limits(trans_accel=lim.trans_accel_top_mps2, trans_decel=lim.trans_accel_top_mps2,
-                    rot_accel=lim.rot_accel_top_radps2, rot_decel=lim.rot_accel_top_radps2)
+    link.set_limits(**link.limits.ramps_at_top())
     link.enable_motors()
     for _ in range(20):
         st = link.wait_state()

@@ -124,10 +124,7 @@ class Daemon:
         cfg = self.cfg
         self.robot = robot
         lim = robot.limits
-        # eq. (23) assumes a command acts at once: open the firmware's ramps fully (as p3dx run).
-        robot.set_limits(trans_accel=lim.trans_accel_top_mps2,
-                         trans_decel=lim.trans_accel_top_mps2,
-                         rot_accel=lim.rot_accel_top_radps2, rot_decel=lim.rot_accel_top_radps2)
+        robot.set_limits(**lim.ramps_at_top())
         self._a = robot.params.a_m
         self.v_max = min(lim.trans_vel_max_mps, cfg.v_max_mps or math.inf)
         self.w_max = min(lim.rot_vel_max_radps, cfg.w_max_radps or math.inf)
