@@ -1355,15 +1355,11 @@ class Decoder:
         """
         return self._scan(b"", final=True)
 
-    def frames(self, data: bytes) -> list[tuple[int, bytes]]:
-        """Like ``feed`` but gives ``(id, data)`` of each checksum-valid frame, unparsed."""
-        return self._scan(data, final=False, parse=False)
-
-    def _scan(self, data: bytes, final: bool, parse: bool = True) -> list[Any]:
+    def _scan(self, data: bytes, final: bool) -> list[Any]:
         buf = self._buf
         buf += data
         stats = self.stats
-        robot = self.source == "robot" and parse
+        robot = self.source == "robot"
         out: list[Any] = []
         pos = 0
         n = len(buf)
@@ -1440,7 +1436,7 @@ class Decoder:
                     pos = end
                     continue
             body = bytes(buf[pos + 4 : end - 2])
-            out.append(self._parse(pid, body) if parse else (pid, body))
+            out.append(self._parse(pid, body))
             pos = end
         stats.frames += frames
         del buf[:pos]
