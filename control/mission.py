@@ -647,10 +647,12 @@ class RunRecord:
     ref_psi: FloatArray  # (K,)
 
 
-def steady_mask(mission: Mission, t: FloatArray, moving: NDArray[np.bool_]) -> NDArray[np.bool_]:
+def steady_mask(mission: Mission, t: FloatArray, moving: NDArray[np.bool_],
+                events: Sequence[float] | None = None) -> NDArray[np.bool_]:
     """Steady state: reference moving, from min(15 s, first event - 7 s) on, leaving out the
-    10 s after each formation change or reference stop/start."""
-    events = mission.events()
+    10 s after each formation change or reference stop/start (``events``: mission.events())."""
+    if events is None:
+        events = mission.events()
     first = min([15.0] + [e - 7.0 for e in events])
     mask = moving & (t >= first)
     for e in events:
@@ -678,13 +680,13 @@ def mission_metrics(mission: Mission, rec: RunRecord, names: Sequence[str]) -> d
     """The figures of a run (mm, degrees, s), overall and per robot."""
     err = rec.xy - rec.xi_d  # (K, N, 2)
     norm = np.hypot(err[..., 0], err[..., 1])
-    ss = steady_mask(mission, rec.t, rec.moving)
+    events = mission.events()
+    ss = steady_mask(mission, rec.t, rec.moving, events)
     if not ss.any():
         # A run too short for the steady window (a test, --duration): its second half.
         ss = rec.moving & (rec.t >= rec.t[-1] / 2)
     ez = F.formation_error(rec.z, rec.zd)  # (K, N, 2), alpha rows wrapped
 
-    events = mission.events()
     first_event = events[0] if events else float(rec.t[-1]) + 1.0
 
     def converge(i: int) -> float | None:
