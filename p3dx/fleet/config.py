@@ -1,0 +1,211 @@
+"""Daemon and bus configuration (YAML): :class:`DaemonConfig`, :class:`BusConfig`, and the
+Zenoh configuration they give."""
+
+from __future__ import annotations
+
+import math
+import re
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from p3dx.fleet.messages import NAME_RE
+
+# ---------------------------------------------------------------------------------------------
+# Configuration
+
+
+class ConfigError(ValueError):
+    """A daemon or fleet config that does not say what it must; names file and field."""
+
+
+_ENDPOINT_RE = re.compile(r"(tcp|udp|tls|quic|ws|unixsock-stream)/(.+)")
+
+
+@dataclass(frozen=True)
+class BusConfig:
+    """How a node joins the Zenoh network: peer mode, explicit endpoints, no multicast by
+    default (``multicast_scouting: true`` turns it on)."""
+
+    listen: tuple[str, ...] = ()
+    connect: tuple[str, ...] = ()
+    mode: str = "peer"
+    multicast_scouting: bool = False
+
+
+@dataclass(frozen=True)
+class DaemonConfig:
+    fleet: str
+    robot: str
+    url: str
+    bus: BusConfig
+    params: str | None = None
+    #: the axle centre's pose (x m, y m, yaw rad) in the fleet's frame when the daemon starts;
+    #: None: every mission resets the odometry to the robot's start in that mission
+    pose: tuple[float, float, float] | None = None
+    log: str | None = None
+    v_max_mps: float | None = None
+    w_max_radps: float | None = None
+    leader_timeout_cycles: float = 3.0
+    max_start_ahead_s: float = 60.0
+    max_mission_s: float = 3600.0
+    max_clock_skew_s: float = 1.0
+    source: str = "<config>"
+
+
+def _fail(source: str, where: str, what: str) -> ConfigError:
+    return ConfigError(f"{source}: {where}: {what}")
+
+
+def _mapping(data: Any, source: str, where: str, known: set[str]) -> dict[str, Any]:
+    if not isinstance(data, dict):
+        raise _fail(source, where or "top level", f"expected a mapping, got {type(data).__name__}")
+    unknown = sorted(str(k) for k in set(data) - known)
+    if unknown:
+        import difflib
+
+        close = difflib.get_close_matches(unknown[0], sorted(known), n=1)
+        hint = f" (did you mean {close[0]!r}?)" if close else ""
+        prefix = f"{where}." if where else ""
+        raise _fail(source, f"{prefix}{unknown[0]}", f"unknown field{hint}")
+    return data
+
+
+def _cfg_name(value: Any, source: str, where: str) -> str:
+    if not isinstance(value, str) or not NAME_RE.fullmatch(value):
+        raise _fail(source, where, f"expected a name of letters, digits, _ and - (at most 64), "
+                                   f"got {value!r}")
+    return value
+
+
+def _cfg_number(d: dict[str, Any], key: str, source: str, where: str, default: Any,
+                lo: float, hi: float) -> Any:
+    if key not in d:
+        return default
+    v = d[key]
+    if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v) \
+            or not lo <= v <= hi:
+        raise _fail(source, f"{where}{key}", f"expected a number in [{lo:g}, {hi:g}], got {v!r}")
+    return float(v)
+
+
+def _endpoints(value: Any, source: str, where: str) -> tuple[str, ...]:
+    if value is None:
+        return ()
+    if isinstance(value, str):
+        value = [value]
+    if not isinstance(value, list):
+        raise _fail(source, where, f"expected a list of endpoints like tcp/127.0.0.1:7447, "
+                                   f"got {value!r}")
+    out = []
+    for i, ep in enumerate(value):
+        m = _ENDPOINT_RE.fullmatch(ep) if isinstance(ep, str) else None
+        ok = m is not None
+        if m and m.group(1) in ("tcp", "udp", "tls", "quic"):
+            host, sep, port = m.group(2).rpartition(":")
+            ok = bool(sep and host and port.isdigit() and int(port) <= 65535)
+        if not ok:
+            raise _fail(source, f"{where}[{i}]", f"expected an endpoint like tcp/127.0.0.1:7447, "
+                                                 f"got {ep!r}")
+        out.append(ep)
+    return tuple(out)
+
+
+def parse_bus_config(data: Any, source: str, where: str = "zenoh",
+                     default_listen: Sequence[str] = ()) -> BusConfig:
+    d = _mapping({} if data is None else data, source, where,
+                 {"listen", "connect", "mode", "multicast_scouting"})
+    mode = d.get("mode", "peer")
+    if mode not in ("peer", "client"):
+        raise _fail(source, f"{where}.mode", f"expected peer or client, got {mode!r}")
+    scouting = d.get("multicast_scouting", False)
+    if not isinstance(scouting, bool):
+        raise _fail(source, f"{where}.multicast_scouting", f"expected true or false, "
+                                                            f"got {scouting!r}")
+    listen = (_endpoints(d["listen"], source, f"{where}.listen") if "listen" in d
+              else tuple(default_listen))
+    connect = _endpoints(d.get("connect"), source, f"{where}.connect")
+    if mode == "client" and not connect:
+        raise _fail(source, f"{where}.connect", "a client needs at least one endpoint")
+    return BusConfig(listen, connect, mode, scouting)
+
+
+DEFAULT_LISTEN = ("tcp/127.0.0.1:7447",)
+_DAEMON_KEYS = {"fleet", "robot", "url", "params", "pose", "log", "zenoh", "limits", "safety"}
+
+
+def parse_daemon_config(data: Any, source: str = "<config>",
+                        base_dir: Path | None = None) -> DaemonConfig:
+    d = _mapping(data, source, "", _DAEMON_KEYS)
+    for key in ("fleet", "robot", "url"):
+        if key not in d:
+            raise _fail(source, key, "required field is missing")
+    fleet = _cfg_name(d["fleet"], source, "fleet")
+    robot = _cfg_name(d["robot"], source, "robot")
+    url = d["url"]
+    if not isinstance(url, str) or not url:
+        raise _fail(source, "url", f"expected the robot's URL (a device path, "
+                                   f"socket://host:port …), got {url!r}")
+    base = base_dir or Path(".")
+
+    def path(key: str) -> str | None:
+        v = d.get(key)
+        if v is None:
+            return None
+        if not isinstance(v, str) or not v:
+            raise _fail(source, key, f"expected a file path, got {v!r}")
+        p = Path(v)
+        return str(p if p.is_absolute() else base / p)
+
+    pose = None
+    if d.get("pose") is not None:
+        p = _mapping(d["pose"], source, "pose", {"x_m", "y_m", "yaw_deg"})
+        for key in ("x_m", "y_m"):
+            if key not in p:
+                raise _fail(source, f"pose.{key}", "required field is missing")
+        pose = (_cfg_number(p, "x_m", source, "pose.", 0.0, -1e5, 1e5),
+                _cfg_number(p, "y_m", source, "pose.", 0.0, -1e5, 1e5),
+                math.radians(_cfg_number(p, "yaw_deg", source, "pose.", 0.0, -720, 720)))
+    lim = _mapping(d.get("limits") or {}, source, "limits", {"v_max_mps", "w_max_dps"})
+    w_max = _cfg_number(lim, "w_max_dps", source, "limits.", None, 1e-3, 1000)
+    safety = _mapping(d.get("safety") or {}, source, "safety",
+                      {"leader_timeout_cycles", "max_start_ahead_s", "max_mission_s",
+                       "max_clock_skew_s"})
+    return DaemonConfig(
+        fleet=fleet, robot=robot, url=url,
+        bus=parse_bus_config(d.get("zenoh"), source, "zenoh", DEFAULT_LISTEN),
+        params=path("params"), pose=pose, log=path("log"),
+        v_max_mps=_cfg_number(lim, "v_max_mps", source, "limits.", None, 1e-3, 10),
+        w_max_radps=None if w_max is None else math.radians(w_max),
+        leader_timeout_cycles=_cfg_number(safety, "leader_timeout_cycles", source, "safety.",
+                                          3.0, 1.0, 50.0),
+        max_start_ahead_s=_cfg_number(safety, "max_start_ahead_s", source, "safety.", 60.0,
+                                      0.1, 3600.0),
+        max_mission_s=_cfg_number(safety, "max_mission_s", source, "safety.", 3600.0, 1.0,
+                                  86400.0),
+        max_clock_skew_s=_cfg_number(safety, "max_clock_skew_s", source, "safety.", 1.0,
+                                     0.001, 60.0),
+        source=source)
+
+
+def load_daemon_config(path: str | Path) -> DaemonConfig:
+    from p3dx.paths import read_yaml
+
+    data, p = read_yaml(path, ConfigError, "config")
+    return parse_daemon_config(data, str(p), p.parent)
+
+
+def zenoh_config(bus: BusConfig) -> dict[str, Any]:
+    """The Zenoh configuration (as JSON) of a `BusConfig`: explicit endpoints, multicast
+    scouting as configured, gossip on (peers learn each other's endpoints from those they
+    reach), quick connect retries (a daemon may start before the one it connects to)."""
+    return {
+        "mode": bus.mode,
+        "listen": {"endpoints": list(bus.listen)},
+        "connect": {"endpoints": list(bus.connect),
+                    "retry": {"period_init_ms": 100, "period_max_ms": 1000,
+                              "period_increase_factor": 2}},
+        "scouting": {"multicast": {"enabled": bus.multicast_scouting},
+                     "gossip": {"enabled": True}},
+    }

@@ -1,0 +1,75 @@
+"""Missions that arrive over the network: size-checked YAML, validated missions, formation
+changes applied to a running mission."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import yaml
+
+from p3dx.control.mission import Mission, MissionError, parse_mission
+from p3dx.fleet.messages import (
+    MAX_MISSION_NODES,
+    MAX_MISSION_ROBOTS,
+    MAX_MISSION_YAML,
+    FormationMsg,
+)
+
+# ---------------------------------------------------------------------------------------------
+# Missions from the network
+
+
+def _count_nodes(data: Any, limit: int) -> int:
+    """Nodes of a YAML document, counting through aliases; stops past ``limit``."""
+    count = 0
+    stack = [data]
+    while stack:
+        item = stack.pop()
+        count += 1
+        if count > limit:
+            return count
+        if isinstance(item, dict):
+            stack.extend(item.keys())
+            stack.extend(item.values())
+        elif isinstance(item, list):
+            stack.extend(item)
+    return count
+
+
+def mission_data(text: str, source: str) -> Any:
+    """The YAML of a mission sent over the network, with size checks; MissionError."""
+    if len(text) > MAX_MISSION_YAML:
+        raise MissionError(f"{source}: mission YAML longer than {MAX_MISSION_YAML} characters")
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        raise MissionError(f"{source}: not valid YAML ({getattr(exc, 'problem', exc)})") from None
+    if _count_nodes(data, MAX_MISSION_NODES) > MAX_MISSION_NODES:
+        raise MissionError(f"{source}: mission YAML has more than {MAX_MISSION_NODES} nodes")
+    return data
+
+
+def mission_from_text(text: str, source: str, *, max_duration_s: float = 3600.0) -> Mission:
+    """Parse and validate a mission sent as YAML text; MissionError names what is wrong."""
+    mission = parse_mission(mission_data(text, source), source)
+    if mission.duration_s > max_duration_s:
+        raise MissionError(f"{source}: duration_s: {mission.duration_s:g} s is longer than "
+                           f"this daemon accepts ({max_duration_s:g} s)")
+    if mission.n_robots > MAX_MISSION_ROBOTS:
+        raise MissionError(f"{source}: robots: at most {MAX_MISSION_ROBOTS}")
+    return mission
+
+
+def apply_formation_change(data: Any, msg: FormationMsg, source: str) -> tuple[Any, Mission]:
+    """The mission data with the change at ``msg.t_s`` replacing the schedule from then on;
+    validated as a whole. Returns (new data, new mission); MissionError if the shape is bad."""
+    if not isinstance(data, dict) or not isinstance(data.get("formation"), list):
+        raise MissionError(f"{source}: the running mission has no formation list")
+    kept = [c for c in data["formation"] if isinstance(c, dict)
+            and isinstance(c.get("t_s"), int | float) and c["t_s"] < msg.t_s]
+    entry = {"t_s": msg.t_s, "shape": msg.shape, "blend_s": msg.blend_s}
+    new = dict(data)
+    new["formation"] = kept + [entry]
+    if _count_nodes(new, MAX_MISSION_NODES) > MAX_MISSION_NODES:
+        raise MissionError(f"{source}: formation change too large")
+    return new, parse_mission(new, source)
