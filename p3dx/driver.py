@@ -23,6 +23,12 @@ Units: SI at this boundary (m, s, rad); protocol units stay inside. Pose is the 
 integrated from the SIP counters as ARIA does (4.2) and relative to the first SIP, offset by
 ``initial_pose``.
 
+The core is split along its concepts: `p3dx.driver_state` (RobotState, Limits, events,
+counters), `p3dx.driver_handshake` (connecting), `p3dx.driver_commands` (the setpoint and client
+commands), `p3dx.odometry` (raw counters to pose); this module keeps the phases, the timers
+(keep-alive, command timeout, Lost), the packet dispatch and SIP → state, and re-exports every
+public name so that ``from p3dx.driver import …`` keeps working.
+
 Baud changes (serial only) are the shell's job: after every `poll` it must first apply
 `DriverCore.baud` to the port (draining output before the change) and then write the bytes
 `poll` returned. The core never queues bytes ahead of a pending baud change in the same poll.
@@ -32,17 +38,43 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass, field, fields, replace
-from typing import TYPE_CHECKING, Any, Literal, NamedTuple
+from dataclasses import fields, replace
+from typing import TYPE_CHECKING, Any, Literal
 
 from p3dx import protocol as P
-from p3dx.params import BUILTIN_SUBTYPES, RobotParams, UnknownRobotError, builtin_params
+from p3dx.driver_commands import Commands, _Rot, _Trans
+from p3dx.driver_handshake import MODEM_STRING, Handshake
+from p3dx.driver_state import (
+    BAUD_CODES,
+    STANDARD_BAUDS,
+    Closed,
+    CommandTimeout,
+    Connected,
+    ConnectError,
+    ConnectFailed,
+    DriverStats,
+    Event,
+    Identity,
+    Limits,
+    Lost,
+    Notice,
+    Packet,
+    Phase,
+    Reconnected,
+    RobotState,
+    SetBaud,
+    SonarReading,
+    State,
+)
+from p3dx.odometry import Odometry
+from p3dx.params import RobotParams
 
 if TYPE_CHECKING:
     from p3dx.link import Robot
 
 __all__ = [
     "BAUD_CODES",
+    "MODEM_STRING",
     "STANDARD_BAUDS",
     "CommandTimeout",
     "ConnectError",
@@ -65,300 +97,18 @@ __all__ = [
     "State",
 ]
 
-#: HOSTBAUD codes (PROTOCOL.md 3, #50)
-BAUD_CODES: dict[int, int] = {9600: 0, 19200: 1, 38400: 2, 57600: 3, 115200: 4}
-STANDARD_BAUDS: tuple[int, ...] = tuple(BAUD_CODES)
-# ARIA's order for the "close at every baud" recovery (PROTOCOL.md 2.2).
-_SWEEP_BAUDS = (9600, 38400, 115200, 19200, 57600)
-
-# ARIA's radio-modem string, written on serial links before the first SYNC (2.1).
-MODEM_STRING = b"WMS2\r"
-
 # A frame left half-way this long is given up (ARIA: 100 ms); SIPs come 100 ms apart, and
 # the bytes of one frame follow each other within a few ms even at 9600 baud.
 _FLUSH_GAP_S = 0.04
 
-_TWO_PI = 2.0 * math.pi
 _DEG = math.pi / 180.0
-
-
-def _wrap(angle: float) -> float:
-    """Angle in [-pi, pi)."""
-    return (angle + math.pi) % _TWO_PI - math.pi
-
-
-class ConnectError(ConnectionError):
-    """The robot could not be connected; the message says why (no reply, port busy, …)."""
-
-
-# ---------------------------------------------------------------------------------------------
-# State and events
-
-
-class Identity(NamedTuple):
-    """The SYNC2 reply: robot name, type and (lowercased) subtype."""
-
-    name: str
-    robot_type: str
-    subtype: str
-
-
-@dataclass(frozen=True, slots=True)
-class SonarReading:
-    """One sonar echo: the sonar's number, its range and its pose in the robot frame."""
-
-    number: int
-    range_m: float
-    x_m: float
-    y_m: float
-    th_rad: float
-
-
-@dataclass(frozen=True, slots=True)
-class RobotState:
-    """One SIP turned into robot state, SI units.
-
-    ``t`` is the arrival time (the clock the core was given: monotonic in `Robot`), ``seq``
-    counts SIPs since the core was made. Pose is the axle centre in the odometry frame: it
-    starts at the initial pose (0, 0, 0 unless given) at the first SIP and keeps going across
-    reconnections, as ARIA's does. ``sonar`` holds the readings that came in this SIP,
-    ``sonar_ranges`` the latest range of every sonar (None before its first echo).
-    ``stale`` is set on the last state once the link is lost.
-    """
-
-    t: float
-    seq: int
-    x: float
-    y: float
-    yaw: float
-    v: float
-    w: float
-    left: float
-    right: float
-    battery_v: float
-    stall_left: bool
-    stall_right: bool
-    front_bumpers: int
-    rear_bumpers: int
-    motors_enabled: bool
-    estop: bool
-    sonar_enabled: bool
-    moving: bool
-    sonar: tuple[SonarReading, ...]
-    sonar_ranges: tuple[float | None, ...]
-    flags: int
-    stall_bumpers: int
-    sip: P.Sip = field(repr=False)
-    config: P.Config | None = field(default=None, repr=False)
-    stale: bool = False
-
-    @property
-    def pose(self) -> tuple[float, float, float]:
-        return (self.x, self.y, self.yaw)
-
-    @property
-    def stalled(self) -> bool:
-        return self.stall_left or self.stall_right
-
-
-@dataclass(frozen=True, slots=True)
-class Limits:
-    """Velocity and acceleration limits in force (SI).
-
-    Commands are clamped to the working maxima (``trans_vel_max_mps``, ``rot_vel_max_radps``);
-    `DriverCore.set_limits` may raise them up to the absolute ``*_top`` values. From the CONFIG
-    packet when it came (PROTOCOL.md 2.2 step 5), else from the parameters.
-    """
-
-    trans_vel_max_mps: float
-    rot_vel_max_radps: float
-    trans_vel_top_mps: float
-    rot_vel_top_radps: float
-    trans_accel_mps2: float
-    trans_decel_mps2: float
-    rot_accel_radps2: float
-    rot_decel_radps2: float
-    trans_accel_top_mps2: float
-    rot_accel_top_radps2: float
-    #: "config" (the robot's CONFIG packet) or "params" (no CONFIG reply)
-    source: str
-
-    def ramps_at_top(self) -> dict[str, float]:
-        """`DriverCore.set_limits` arguments that open the firmware's acceleration ramps to
-        their Top values: what eq. (23) and the calibration assume (a command acts at once)."""
-        return {"trans_accel": self.trans_accel_top_mps2, "trans_decel": self.trans_accel_top_mps2,
-                "rot_accel": self.rot_accel_top_radps2, "rot_decel": self.rot_accel_top_radps2}
-
-    @classmethod
-    def from_params(cls, p: RobotParams) -> Limits:
-        """ARIA without a CONFIG reply: absolute maxima from the params file (MaxVelocity,
-        MaxRVelocity), accel ceilings 1 m/s² and 100 °/s²; working values from the params."""
-        trans_top = p.max_velocity_mps
-        rot_top = p.max_rot_velocity_radps
-        acc_top = 1.0
-        racc_top = 100.0 * _DEG
-        return cls(
-            trans_vel_max_mps=min(p.trans_vel_max_mps, trans_top),
-            rot_vel_max_radps=min(p.rot_vel_max_radps, rot_top),
-            trans_vel_top_mps=trans_top,
-            rot_vel_top_radps=rot_top,
-            trans_accel_mps2=min(p.trans_accel_mps2, acc_top),
-            trans_decel_mps2=min(p.trans_decel_mps2, acc_top),
-            rot_accel_radps2=min(p.rot_accel_radps2, racc_top),
-            rot_decel_radps2=min(p.rot_decel_radps2, racc_top),
-            trans_accel_top_mps2=acc_top,
-            rot_accel_top_radps2=racc_top,
-            source="params",
-        )
-
-    @classmethod
-    def from_config(cls, c: P.Config, p: RobotParams) -> Limits:
-        """From the robot's FLASH values; a zero or missing field falls back to the params."""
-
-        def mm(value: int | None, fallback: float) -> float:
-            return value / 1000.0 if value else fallback
-
-        def deg(value: int | None, fallback: float) -> float:
-            return value * _DEG if value else fallback
-
-        trans_top = mm(c.trans_vel_top, p.trans_vel_top_mps)
-        rot_top = deg(c.rot_vel_top, p.rot_vel_top_radps)
-        acc_top = mm(c.trans_accel_top, p.trans_accel_top_mps2)
-        racc_top = deg(c.rot_accel_top, p.rot_accel_top_radps2)
-        return cls(
-            trans_vel_max_mps=min(mm(c.trans_vel_max, p.trans_vel_max_mps), trans_top),
-            rot_vel_max_radps=min(deg(c.rot_vel_max, p.rot_vel_max_radps), rot_top),
-            trans_vel_top_mps=trans_top,
-            rot_vel_top_radps=rot_top,
-            trans_accel_mps2=min(mm(c.trans_accel, p.trans_accel_mps2), acc_top),
-            trans_decel_mps2=min(mm(c.trans_decel, p.trans_decel_mps2), acc_top),
-            rot_accel_radps2=min(deg(c.rot_accel, p.rot_accel_radps2), racc_top),
-            rot_decel_radps2=min(deg(c.rot_decel, p.rot_decel_radps2), racc_top),
-            trans_accel_top_mps2=acc_top,
-            rot_accel_top_radps2=racc_top,
-            source="config",
-        )
-
-
-@dataclass(frozen=True, slots=True)
-class Event:
-    """Base of the driver's events; ``t`` is the time the core was given when it happened."""
-
-    t: float
-
-
-@dataclass(frozen=True, slots=True)
-class Connected(Event):
-    """The handshake finished: identity, CONFIG packet (None if the robot sent none), the
-    parameters chosen, the limits in force and the baud the link runs at."""
-
-    identity: Identity
-    config: P.Config | None
-    params: RobotParams
-    limits: Limits
-    baud: int
-
-
-@dataclass(frozen=True, slots=True)
-class Reconnected(Connected):
-    """Connected again after a `Lost`. Motors are off until the program enables them."""
-
-
-@dataclass(frozen=True, slots=True)
-class ConnectFailed(Event):
-    reason: str
-
-
-@dataclass(frozen=True, slots=True)
-class State(Event):
-    """A fresh SIP, as robot state."""
-
-    state: RobotState
-
-
-@dataclass(frozen=True, slots=True)
-class Lost(Event):
-    """The link is lost (``reason``); ``state`` is the last state, marked stale."""
-
-    reason: str
-    state: RobotState | None
-
-
-@dataclass(frozen=True, slots=True)
-class CommandTimeout(Event):
-    """The program gave no velocity for ``idle_s``: the driver commanded zero velocity."""
-
-    idle_s: float
-
-
-@dataclass(frozen=True, slots=True)
-class SetBaud(Event):
-    """The link must run at ``baud`` from now on (the core's ``baud`` already says so)."""
-
-    baud: int
-
-
-@dataclass(frozen=True, slots=True)
-class Packet(Event):
-    """A robot packet other than a SIP (late CONFIG, ENCODER, SIMSTAT, unknown IDs)."""
-
-    packet: Any
-
-
-@dataclass(frozen=True, slots=True)
-class Notice(Event):
-    """Something worth a log line (robot already open, baud hunt, clamping started …)."""
-
-    message: str
-
-
-@dataclass(frozen=True, slots=True)
-class Closed(Event):
-    """The shutdown sequence (stop, ENABLE 0, CLOSE 1) is done; the port may be closed."""
-
-
-@dataclass
-class DriverStats:
-    """Counters of one core (the decoder's are merged in by `DriverCore.counters`)."""
-
-    sips: int = 0
-    packets: int = 0
-    bytes_rx: int = 0
-    bytes_tx: int = 0
-    commands_sent: int = 0
-    pulses: int = 0
-    refreshes: int = 0
-    command_timeouts: int = 0
-    clamped: int = 0
-    dropped_commands: int = 0
-    connects: int = 0
-    lost: int = 0
-    reconnects: int = 0
-    sync_attempts: int = 0
-    no_reply: int = 0
-    already_open: int = 0
-    baud_switches: int = 0
-    baud_switch_failures: int = 0
-    unknown_sonar: int = 0
-    controller_resets: int = 0
-
-
-Phase = Literal[
-    "idle", "sync", "close_window", "open_delay", "config", "baud", "connected", "lost",
-    "closing", "closed", "failed",
-]
-
-# Motion channels, as ARIA's direct motion: translation and rotation are set independently,
-# VEL2 sets both. Refreshed every keep-alive period: VEL, RVEL, HEAD, VEL2 (not MOVE).
-_Trans = tuple[str, Any] | None
-_Rot = tuple[str, int] | None
 
 
 # ---------------------------------------------------------------------------------------------
 # The core
 
 
-class DriverCore:
+class DriverCore(Handshake, Commands):
     """Sans-I/O Pioneer driver. See the module docstring for the calling pattern.
 
     Parameters:
@@ -463,13 +213,7 @@ class DriverCore:
         self._sent_at: dict[int, float] = {}
 
         # odometry (raw 15-bit/16-bit values of the last SIP; None = next SIP sets the origin)
-        x, y, yaw = (float(v) for v in initial_pose)
-        self._pose = (x, y, _wrap(yaw))
-        self._last_raw: tuple[int, int, int] | None = None
-        self._origin = self._pose
-        self._th0 = 0
-        self._acc = [0, 0, 0]
-        self._heading_period = 4096
+        self.odometry = Odometry(initial_pose)
         self._sonar_ranges: list[float | None] = []
         self._seq = 0
 
@@ -623,276 +367,6 @@ class DriverCore:
         else:
             self._finish_close(now)
 
-    # -- commands --------------------------------------------------------------------------
-
-    # Every command returns False (and counts a dropped command) unless connected.
-
-    def _ready(self, now: float | None) -> float | None:
-        if now is not None:
-            self._now = now
-        if self.phase != "connected":
-            self.stats.dropped_commands += 1
-            return None
-        return self._now
-
-    def enable_motors(self, now: float | None = None) -> bool:
-        t = self._ready(now)
-        if t is None:
-            return False
-        self._send(P.Enable(1), t)
-        return True
-
-    def disable_motors(self, now: float | None = None) -> bool:
-        t = self._ready(now)
-        if t is None:
-            return False
-        self._trans = self._rot = None
-        self._send(P.Enable(0), t)
-        return True
-
-    def set_velocity(self, v: float, w: float, now: float | None = None) -> bool:
-        """Translational ``v`` (m/s) and rotational ``w`` (rad/s) velocity: VEL + RVEL."""
-        t = self._ready(now)
-        if t is None:
-            return False
-        lim = self.limits
-        assert lim is not None
-        vc = self._clamp(v, lim.trans_vel_max_mps)
-        wc = self._clamp(w, lim.rot_vel_max_radps)
-        if vc != v or wc != w:
-            self.stats.clamped += 1
-        mm = round(vc * 1000.0)
-        dps = round(wc / _DEG)
-        self._last_velocity_at = t
-        self._set_trans(("vel", mm), t)
-        self._set_rot(("rvel", dps), t)
-        return True
-
-    def set_wheel_velocities(self, left: float, right: float, now: float | None = None) -> bool:
-        """Wheel speeds in m/s: VEL2 in units of ``vel2_divisor`` (20 mm/s)."""
-        t = self._ready(now)
-        if t is None:
-            return False
-        assert self.limits is not None and self.params is not None
-        vmax = self.limits.trans_vel_max_mps
-        div = self.params.vel2_divisor
-        # ±127 units: ARIA's +128 wraps to −128 in the (char) cast.
-        unit_max = min(127.0, vmax * 1000.0 / div)
-        lu = left * 1000.0 / div
-        ru = right * 1000.0 / div
-        lc = self._clamp(lu, unit_max)
-        rc = self._clamp(ru, unit_max)
-        if lc != lu or rc != ru:
-            self.stats.clamped += 1
-        # Round toward zero beyond the limit so that the wheel never exceeds it.
-        li = _round_within(lc, unit_max)
-        ri = _round_within(rc, unit_max)
-        self._last_velocity_at = t
-        self._set_vel2(li, ri, t)
-        return True
-
-    def stop(self, now: float | None = None) -> bool:
-        """Zero velocity (VEL 0 + RVEL 0, as ARIA's stop())."""
-        t = self._ready(now)
-        if t is None:
-            return False
-        self._last_velocity_at = t
-        self._trans = self._rot = None
-        self._set_trans(("vel", 0), t)
-        self._set_rot(("rvel", 0), t)
-        return True
-
-    def e_stop(self, now: float | None = None) -> bool:
-        """E_STOP: stop at the maximum deceleration; the setpoint becomes zero."""
-        t = self._ready(now)
-        if t is None:
-            return False
-        self._send(P.EStop(), t)
-        self._trans = ("vel", 0)
-        self._rot = ("rvel", 0)
-        self._sent_at[P.Vel.number] = self._sent_at[P.RVel.number] = t
-        return True
-
-    def set_limits(
-        self,
-        trans_vel_max: float | None = None,
-        rot_vel_max: float | None = None,
-        trans_accel: float | None = None,
-        trans_decel: float | None = None,
-        rot_accel: float | None = None,
-        rot_decel: float | None = None,
-        now: float | None = None,
-    ) -> bool:
-        """Working limits (m/s, rad/s, m/s², rad/s²), clamped to the robot's Top values:
-        SETV, SETRV, SETA ±, SETRA ±. They are sent again after a reconnection."""
-        given = {
-            "trans_vel_max": trans_vel_max, "rot_vel_max": rot_vel_max,
-            "trans_accel": trans_accel, "trans_decel": trans_decel,
-            "rot_accel": rot_accel, "rot_decel": rot_decel,
-        }
-        for key, value in given.items():
-            if value is not None and not (math.isfinite(value) and value > 0):
-                raise ValueError(f"set_limits {key}: expected a positive number, got {value!r}")
-        t = self._ready(now)
-        if t is None:
-            return False
-        self._user_limits.update({k: float(v) for k, v in given.items() if v is not None})
-        self._apply_limits(t, {k: v for k, v in given.items() if v is not None})
-        return True
-
-    def sonar(self, on: bool, now: float | None = None) -> bool:
-        t = self._ready(now)
-        if t is None:
-            return False
-        self._send(P.Sonar(1 if on else 0), t)
-        return True
-
-    def reset_odometry(
-        self, pose: tuple[float, float, float] = (0.0, 0.0, 0.0), now: float | None = None
-    ) -> None:
-        """Set the pose to ``pose`` here and now, on the client side as ARIA's moveTo does
-        (SETO would make the next SIP jump back by the whole raw distance)."""
-        if now is not None:
-            self._now = now
-        x, y, yaw = (float(v) for v in pose)
-        self._pose = (x, y, _wrap(yaw))
-        if self._last_raw is not None:
-            self._origin = self._pose
-            self._th0 = self._last_raw[2]
-            self._acc = [0, 0, 0]
-
-    def move(self, d: float, now: float | None = None) -> bool:
-        """Translate ``d`` metres (MOVE, mm; ±32.767 m at most, clamped)."""
-        t = self._ready(now)
-        if t is None:
-            return False
-        mm = round(d * 1000.0)
-        if abs(mm) > 32767:
-            self.stats.clamped += 1
-            mm = 32767 if mm > 0 else -32767
-        self._trans = ("move", mm)
-        self._send(P.Move(mm), t)
-        return True
-
-    def turn_to(self, yaw: float, now: float | None = None) -> bool:
-        """Turn to the heading ``yaw`` (rad) of the driver's frame: HEAD in the robot's frame."""
-        t = self._ready(now)
-        if t is None:
-            return False
-        assert self.params is not None
-        raw_yaw = yaw - (self._origin[2] - self._th0 * self.params.angle_conv_factor)
-        deg = round(_wrap(raw_yaw) / _DEG)
-        if deg == -180:
-            deg = 180
-        self._set_rot(("head", deg), t)
-        return True
-
-    def send(self, command: P.Command, now: float | None = None) -> bool:
-        """Any protocol command. Motion commands (VEL, RVEL, ROTATE, VEL2, HEAD, MOVE) become
-        the setpoint the keep-alive refreshes; no clamping is applied to them."""
-        if not isinstance(command, P.Command):
-            raise TypeError(f"send: expected a p3dx.protocol command, got {command!r}")
-        t = self._ready(now)
-        if t is None:
-            return False
-        if isinstance(command, P.Vel):
-            self._last_velocity_at = t
-            self._set_trans(("vel", command.value), t, force=True)
-        elif isinstance(command, P.RVel | P.Rotate):
-            self._last_velocity_at = t
-            self._rot = ("rvel", command.value)
-            self._send(command, t)
-            self._sent_at[P.RVel.number] = t
-        elif isinstance(command, P.Vel2):
-            self._last_velocity_at = t
-            self._set_vel2(command.left, command.right, t, force=True)
-        elif isinstance(command, P.Head):
-            self._set_rot(("head", command.value), t, force=True)
-        elif isinstance(command, P.Move):
-            self._trans = ("move", command.value)
-            self._send(command, t)
-        else:
-            if isinstance(command, P.Stop | P.EStop):
-                self._trans, self._rot = ("vel", 0), ("rvel", 0)
-            elif isinstance(command, P.Enable) and command.value == 0:
-                self._trans = self._rot = None
-            self._send(command, t)
-        return True
-
-    # -- internals: output -----------------------------------------------------------------
-
-    def _send(self, command: P.Command | bytes, now: float) -> None:
-        data = command if isinstance(command, bytes) else command.encode()
-        self._out += data
-        self.stats.bytes_tx += len(data)
-        self._last_tx = now
-        if not isinstance(command, bytes):
-            self.stats.commands_sent += 1
-            if not isinstance(command, P.Sync):
-                self._sent_at[command.number] = now
-
-    @staticmethod
-    def _clamp(value: float, limit: float) -> float:
-        if not math.isfinite(value):
-            raise ValueError(f"velocity must be a finite number, got {value!r}")
-        return max(-limit, min(limit, value))
-
-    def _set_trans(self, trans: tuple[str, Any], now: float, force: bool = False) -> None:
-        if force or trans != self._trans:
-            self._trans = trans
-            self._send(P.Vel(trans[1]), now)
-
-    def _set_rot(self, rot: tuple[str, int], now: float, force: bool = False) -> None:
-        if force or rot != self._rot:
-            self._rot = rot
-            self._send(P.RVel(rot[1]) if rot[0] == "rvel" else P.Head(rot[1]), now)
-
-    def _set_vel2(self, left: int, right: int, now: float, force: bool = False) -> None:
-        trans = ("vel2", (left, right))
-        if force or trans != self._trans or self._rot is not None:
-            self._trans = trans
-            self._rot = None
-            self._send(P.Vel2(left, right), now)
-
-    def _refresh_commands(self) -> list[P.Command]:
-        out: list[P.Command] = []
-        trans, rot = self._trans, self._rot
-        if trans is not None:
-            if trans[0] == "vel":
-                out.append(P.Vel(trans[1]))
-            elif trans[0] == "vel2":
-                out.append(P.Vel2(*trans[1]))
-        if rot is not None:
-            out.append(P.RVel(rot[1]) if rot[0] == "rvel" else P.Head(rot[1]))
-        return out
-
-    def _apply_limits(self, now: float, wanted: dict[str, float]) -> None:
-        lim = self.limits
-        assert lim is not None
-        changes: dict[str, float] = {}
-        for key, value in wanted.items():
-            if key == "trans_vel_max":
-                v = min(value, lim.trans_vel_top_mps)
-                changes["trans_vel_max_mps"] = v
-                self._send(P.SetV(min(32767, round(v * 1000.0))), now)
-            elif key == "rot_vel_max":
-                v = min(value, lim.rot_vel_top_radps)
-                changes["rot_vel_max_radps"] = v
-                self._send(P.SetRV(min(32767, round(v / _DEG))), now)
-            elif key in ("trans_accel", "trans_decel"):
-                v = min(value, lim.trans_accel_top_mps2)
-                changes[f"{key}_mps2"] = v
-                mm = max(1, min(32767, round(v * 1000.0)))
-                self._send(P.SetA(mm if key == "trans_accel" else -mm), now)
-            else:
-                v = min(value, lim.rot_accel_top_radps2)
-                changes[f"{key}_radps2"] = v
-                dps = max(1, min(32767, round(v / _DEG)))
-                self._send(P.SetRA(dps if key == "rot_accel" else -dps), now)
-            if v < value:
-                self.stats.clamped += 1
-        self.limits = replace(lim, **changes)
-
     # -- internals: timers -----------------------------------------------------------------
 
     def _run_script(self, now: float) -> None:
@@ -984,88 +458,6 @@ class DriverCore:
             self.stats.pulses += 1
             self._send(P.Pulse(), now)
 
-    # -- internals: handshake --------------------------------------------------------------
-
-    def _begin_sync(self, now: float, fresh: bool) -> None:
-        self._script.clear()
-        if fresh:
-            self._drain()
-            self._attempts = 0
-            self._no_reply = 0
-            self._answered = False
-            self._hunt_index = 0
-        self.identity = None
-        self.config = None
-        self._config_wanted = False
-        self.phase = "sync"
-        if self.serial and fresh:
-            self._send(MODEM_STRING, now)
-        self._send_sync(now, 0)
-
-    def _send_sync(self, now: float, step: int) -> None:
-        self.phase = "sync"
-        self._step = step
-        if step == 0:
-            self._attempts += 1
-            self.stats.sync_attempts += 1
-        self._send(P.Sync(step), now)
-        self._deadline = now + self.sync_timeout_s
-
-    def _sync_timeout(self, now: float) -> None:
-        self._no_reply += 1
-        self.stats.no_reply += 1
-        n = self._no_reply
-        others = [b for b in STANDARD_BAUDS if b != self.start_baud]
-        hunting = self.serial and self.auto_baud
-        limit = 3 + len(others) + 1 if hunting else 6
-        if (n >= limit or self._attempts > 50) and not self._reconnecting():
-            bauds = f" at {', '.join(map(str, [self.start_baud] + others))} baud" if hunting \
-                else ""
-            self._fail(now, f"no reply from the robot to SYNC0 after {n} attempts{bauds}")
-            return
-        if n >= limit:
-            # Reconnecting never gives up: start the recovery over.
-            self._no_reply = n = 0
-            self._answered = False
-        if self.serial and n == 2 and not self._answered:
-            # ARIA: a robot left open at another baud is closed at every baud.
-            self._events.append(Notice(now, "no reply: sending CLOSE 1 at every baud"))
-            script: list[tuple[float, str, Any]] = []
-            t = now
-            for b in _SWEEP_BAUDS:
-                script += [(t, "baud", b), (t, "send", P.Close(1))]
-                t += 0.003
-            script += [(t, "baud", self.baud), (t, "call", self._sync_again)]
-            self._script = script
-            self._deadline = math.inf
-            return
-        if hunting and n >= 3 and not self._answered:
-            self._hunt_index = (self._hunt_index + 1) % len(STANDARD_BAUDS)
-            order = [self.start_baud] + others
-            b = order[self._hunt_index % len(order)]
-            if b != self.baud:
-                self._events.append(Notice(now, f"no reply: trying {b} baud"))
-                self._script = [(now, "baud", b), (now, "call", self._sync_again)]
-                self._deadline = math.inf
-                return
-        self._sync_again(now)
-
-    def _sync_again(self, now: float) -> None:
-        if self._no_reply > 3:
-            # ARIA: "dislodge" a robot that is synced but not open.
-            self._send(P.Open(1), now)
-        self._send_sync(now, 0)
-
-    def _fail(self, now: float, reason: str) -> None:
-        self.phase = "failed"
-        self.failure = reason
-        self._script.clear()
-        self._deadline = math.inf
-        self._events.append(ConnectFailed(now, reason))
-
-    def _reconnecting(self) -> bool:
-        return self.was_connected and self.reconnect
-
     def _on_packet(self, packet: Any, now: float) -> None:
         phase = self.phase
         if isinstance(packet, P.Sip):
@@ -1128,137 +520,13 @@ class DriverCore:
             self.stats.packets += 1
             self._events.append(Packet(now, packet))
 
-    def _on_sync2(self, reply: P.Sync2Reply, now: float) -> None:
-        identity = Identity(reply.name, reply.robot_type, reply.subtype.lower())
-        self.identity = identity
-        params = self.given_params
-        if params is None:
-            params = _params_for_subtype(identity.subtype)
-            if params is None:
-                self._send(P.Close(1), now)
-                self._fail(now, f"robot {identity.name!r} has unknown subtype "
-                                f"{identity.subtype!r} (built-in: {', '.join(BUILTIN_SUBTYPES)});"
-                                f" give a params file (YAML or ARIA .p)")
-                return
-            if params.subtype != identity.subtype:
-                self._events.append(Notice(now, f"subtype {identity.subtype!r}: using the "
-                                                f"{params.subtype!r} parameters"))
-        self.params = params
-        self._heading_period = _heading_period(params.angle_conv_factor)
-        self._sonar_ranges = [None] * len(params.sonar_poses)
-        self.phase = "open_delay"
-        self._deadline = math.inf
-        # ARIA sleeps one cycle, then OPEN 1 and CONFIG 1.
-        t = now + 0.1
-        self._script = [(t, "send", P.Open(1)), (t, "call", self._begin_config)]
-
-    def _begin_config(self, now: float) -> None:
-        assert self.params is not None
-        self.phase = "config"
-        self._config_wanted = True
-        self.limits = Limits.from_params(self.params)
-        self._send(P.ConfigRequest(1), now)
-        self._deadline = now + self.config_timeout_s
-        self._config_resend_at = self._next_config_resend(now)
-        self._last_sip = now  # the loss timer starts at OPEN
-        self._sips_since_open = 0
-        self._open_retried = False
-
-    def _config_timeout(self, now: float) -> None:
-        if self._sips_since_open == 0 and not self._open_retried:
-            # Neither CONFIG nor a SIP: the OPEN itself was probably lost on the line.
-            self._open_retried = True
-            self._events.append(Notice(now, "no SIP and no CONFIG after OPEN: OPEN again"))
-            self._send(P.Open(1), now)
-            self._send(P.ConfigRequest(1), now)
-            self._deadline = now + 0.5
-            self._config_resend_at = math.inf
-            return
-        self._after_config(now)
-
-    def _next_config_resend(self, now: float) -> float:
-        # ARIA re-sends CONFIG at most every 200 ms; none in the last few ms of the wait.
-        t = now + 0.2
-        return t if t < self._deadline - 0.01 else math.inf
-
-    def _after_config(self, now: float) -> None:
-        self._config_resend_at = math.inf
-        target = self.switch_to_baud
-        c = self.config
-        if (self.serial and c is not None and c.reset_baud == 2 and target in BAUD_CODES
-                and target > self.baud):
-            self.phase = "baud"
-            self._deadline = math.inf
-            self._baud_target = target
-            self._baud_from = self.baud
-            self._drain()
-            self._send(P.HostBaud(BAUD_CODES[target]), now)
-            self._baud_wait_from = now + 0.02
-            self._script = [
-                (now + 0.01, "baud", target),
-                (now + 0.02, "send", P.Pulse()),
-                (now + 0.02, "call", self._baud_wait),
-            ]
-            return
-        self._connected(now)
-
-    def _baud_wait(self, now: float) -> None:
-        self._deadline = now + 0.1
-        self._baud_give_up = now + 0.9
-
-    def _baud_tick(self, now: float) -> None:
-        if now >= self._baud_give_up:
-            self.stats.baud_switch_failures += 1
-            self._events.append(Notice(now, f"no packet at {self._baud_target} baud: "
-                                            f"staying at {self._baud_from}"))
-            self._set_baud(self._baud_from, now)
-            self._connected(now)
-            return
-        self._send(P.Pulse(), now)
-        self._deadline = now + 0.1
-
-    def _baud_ok(self, now: float) -> None:
-        self.stats.baud_switches += 1
-        self._script.clear()
-        self._connected(now)
-
-    def _set_baud(self, baud: int, now: float) -> None:
-        if baud != self.baud:
-            self.baud = baud
-            self._drain()
-            self._events.append(SetBaud(now, baud))
-
-    def _connected(self, now: float) -> None:
-        assert self.params is not None and self.identity is not None
-        if self.limits is None:
-            self.limits = Limits.from_params(self.params)
-        self.phase = "connected"
-        self._deadline = math.inf
-        self._script.clear()
-        self._trans = self._rot = None
-        self._last_velocity_at = now
-        self._last_sip = max(self._last_sip, now - self.sip_cycle_s)
-        if self.config is None:
-            # ARIA's config reader asks once more after connecting.
-            self._send(P.ConfigRequest(1), now)
-        if self._user_limits:
-            self._apply_limits(now, dict(self._user_limits))
-        kind = Reconnected if self.was_connected else Connected
-        if self.was_connected:
-            self.stats.reconnects += 1
-        else:
-            self.stats.connects += 1
-        self.was_connected = True
-        self._events.append(kind(now, self.identity, self.config, self.params, self.limits,
-                                 self.baud))
-
     def _lose(self, now: float, reason: str) -> None:
         self.stats.lost += 1
         if self.state is not None:
             self.state = replace(self.state, stale=True)
         self._events.append(Lost(now, reason, self.state))
         self._trans = self._rot = None
-        self._last_raw = None  # the next SIP re-defines the origin: the pose carries on
+        self.odometry.forget_raw()
 
     def _after_lost(self, now: float) -> None:
         """In-band loss (no SIPs, controller reset): the robot may still hear us, so stop it
@@ -1289,42 +557,8 @@ class DriverCore:
         self._seq += 1
         self._sips_since_open += 1
         self._last_sip = now
-        x15 = sip.xpos & 0x7FFF
-        y15 = sip.ypos & 0x7FFF
-        th = sip.thpos
-        last = self._last_raw
-        acc = self._acc
-        if last is None:
-            self._origin = self._pose
-            self._th0 = th
-            acc[0] = acc[1] = acc[2] = 0
-        else:
-            dx = x15 - last[0]
-            if dx > 0x1000:
-                dx -= 0x8000
-            elif dx < -0x1000:
-                dx += 0x8000
-            dy = y15 - last[1]
-            if dy > 0x1000:
-                dy -= 0x8000
-            elif dy < -0x1000:
-                dy += 0x8000
-            period = self._heading_period
-            dth = (th - last[2] + period // 2) % period - period // 2
-            acc[0] += dx
-            acc[1] += dy
-            acc[2] += dth
-        self._last_raw = (x15, y15, th)
-        ox, oy, oyaw = self._origin
-        dist = params.dist_conv_factor / 1000.0
-        ang = params.angle_conv_factor
-        rot = oyaw - self._th0 * ang
-        c, s = math.cos(rot), math.sin(rot)
-        ax, ay = acc[0] * dist, acc[1] * dist
-        x = ox + c * ax - s * ay
-        y = oy + s * ax + c * ay
-        yaw = _wrap(oyaw + acc[2] * ang)
-        self._pose = (x, y, yaw)
+        x, y, yaw = self.odometry.update(sip.xpos, sip.ypos, sip.thpos,
+                                         params.dist_conv_factor, params.angle_conv_factor)
 
         vconv = params.vel_conv_factor / 1000.0
         left = sip.l_vel * vconv
@@ -1361,34 +595,6 @@ class DriverCore:
             self._events.append(State(now, state))
 
 
-def _params_for_subtype(subtype: str) -> RobotParams | None:
-    """Built-in parameters of ``subtype``, or of its family for ARIA's accessory variants
-    (``p3dx-sh-lms500`` is a ``p3dx-sh`` with a laser: same wheels, same counters)."""
-    try:
-        return builtin_params(subtype)
-    except UnknownRobotError:
-        pass
-    for family in sorted(BUILTIN_SUBTYPES, key=len, reverse=True):
-        if subtype.startswith(family + "-"):
-            return builtin_params(family)
-    return None
-
-
-def _round_within(value: float, limit: float) -> int:
-    """Round to the nearest integer whose magnitude does not exceed ``limit``."""
-    r = round(value)
-    if abs(r) > limit:
-        r = int(math.copysign(math.floor(limit), value))
-    return r
-
-
-def _heading_period(angle_conv: float) -> int:
-    """THPOS units per turn: 4096 on every Pioneer (a .p file's rounded 0.00153 still means
-    4096 units); other factors give their own period."""
-    units = _TWO_PI / angle_conv
-    return 4096 if abs(units - 4096) < 0.01 * 4096 else max(2, round(units))
-
-
 def __getattr__(name: str) -> Callable[..., Any] | type:
     # The threaded shell lives in p3dx.link (pyserial, threads); import it on first use.
     if name == "Robot":
@@ -1396,3 +602,4 @@ def __getattr__(name: str) -> Callable[..., Any] | type:
 
         return Robot
     raise AttributeError(f"module 'p3dx.driver' has no attribute {name!r}")
+
