@@ -9,9 +9,9 @@ same thread turn.
 Any URL pyserial opens works: a device path (opened with ``exclusive=True``), ``hwgrep://…``,
 ``socket://host:port`` (TCP, e.g. the emulator or MobileSim), a pty path.
 
-Safety: `close` (also on context exit, SIGINT's KeyboardInterrupt, SIGTERM — turned into
-SystemExit when the program has no handler of its own — and at interpreter exit) stops the
-robot, disables the motors, sends CLOSE 1 and closes the port.
+Safety: `close` (also on context exit, SIGINT's KeyboardInterrupt, SIGTERM and SIGHUP — turned
+into SystemExit when the program has no handler of its own; SIGHUP is the terminal being closed —
+and at interpreter exit) stops the robot, disables the motors, sends CLOSE 1 and closes the port.
 """
 
 from __future__ import annotations
@@ -106,7 +106,10 @@ class _Listener:
 
 
 _OPEN_ROBOTS: weakref.WeakSet[Robot] = weakref.WeakSet()
-_SIGTERM_INSTALLED = False
+_SIGNALS_INSTALLED = False
+# Signals that end a program by default and leave the robot to the firmware's 2 s watchdog
+# unless the main thread unwinds (SIGHUP: the terminal of a foreground program was closed).
+_UNWIND_SIGNALS = (signal.SIGTERM, signal.SIGHUP)
 
 
 def _close_all_at_exit() -> None:
@@ -120,21 +123,26 @@ def _close_all_at_exit() -> None:
 atexit.register(_close_all_at_exit)
 
 
-def _sigterm(signum: int, frame: Any) -> None:
+def _unwind(signum: int, frame: Any) -> None:
     # Unwind the main thread like SIGINT does, so that `with` blocks and atexit close robots.
+    # Only once: a second signal during the unwinding must not cut the stop and CLOSE short.
+    for sig in _UNWIND_SIGNALS:
+        if signal.getsignal(sig) is _unwind:
+            signal.signal(sig, signal.SIG_IGN)
     raise SystemExit(128 + signum)
 
 
-def _install_sigterm() -> None:
-    global _SIGTERM_INSTALLED
-    if _SIGTERM_INSTALLED or threading.current_thread() is not threading.main_thread():
+def _install_signals() -> None:
+    global _SIGNALS_INSTALLED
+    if _SIGNALS_INSTALLED or threading.current_thread() is not threading.main_thread():
         return
-    try:
-        if signal.getsignal(signal.SIGTERM) is signal.SIG_DFL:
-            signal.signal(signal.SIGTERM, _sigterm)
-            _SIGTERM_INSTALLED = True
-    except (ValueError, OSError):
-        pass
+    _SIGNALS_INSTALLED = True
+    for sig in _UNWIND_SIGNALS:
+        try:
+            if signal.getsignal(sig) is signal.SIG_DFL:
+                signal.signal(sig, _unwind)
+        except (ValueError, OSError):
+            pass
 
 
 class Robot:
@@ -240,7 +248,7 @@ class Robot:
             self.core.start(now)
             self._pump(now)
         _OPEN_ROBOTS.add(self)
-        _install_sigterm()
+        _install_signals()
         self._thread = threading.Thread(target=self._run, name=f"p3dx-{self.name}",
                                         daemon=True)
         self._thread.start()
