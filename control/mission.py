@@ -34,6 +34,22 @@ class MissionError(ValueError):
     """A mission file that does not say what it must; the message names file and field."""
 
 
+# Bounds on every size a mission sets (a file or a fleet message): past them it is refused, so
+# that nothing a mission says can exhaust the computer. With them a run's record is at most
+# MAX_DURATION_S / t0 samples of MAX_ROBOTS robots, and a controller's tables are a few blocks
+# of samples whatever the duration (MissionController).
+MAX_DURATION_S = 3600.0
+#: The control period runs on SIPs: a whole multiple of the robots' SIP cycle (0.1 s on a
+#: P3-DX, SipCycle in its params), checked against the robots by :func:`control_every`.
+MIN_T0_S = 0.01
+MAX_T0_S = 1.0
+MAX_ROBOTS = 20
+MAX_SEGMENTS = 1000
+MAX_FORMATION_CHANGES = 1000
+MAX_NAME_CHARS = 64
+MAX_TEXT_CHARS = 2000
+
+
 # ---------------------------------------------------------------------------------------------
 # The mission
 
@@ -125,6 +141,20 @@ class Mission:
         return current
 
 
+def control_every(t0_s: float, sip_cycle_s: float, source: str = "<mission>") -> int:
+    """How many SIPs one control period ``t0_s`` spans on robots that send a SIP every
+    ``sip_cycle_s``: the controller steps on every k-th SIP and holds its command between.
+    A period that is not a whole multiple of the SIP cycle is refused, naming those that work."""
+    k = round(t0_s / sip_cycle_s)
+    if k < 1 or abs(k * sip_cycle_s - t0_s) > 1e-6:
+        works = ", ".join(f"{i * sip_cycle_s:g}" for i in range(1, 4))
+        top = max(1, math.floor(MAX_T0_S / sip_cycle_s + 1e-9)) * sip_cycle_s
+        raise MissionError(
+            f"{source}: t0_s: expected a whole multiple of the robots' SIP cycle "
+            f"({sip_cycle_s:g} s): {works}, ..., {top:g}; got {t0_s!r}")
+    return int(k)
+
+
 def pair_mission(mission: Mission, follower: int) -> Mission:
     """The mission as the leader and robot ``follower`` alone see it (Remark 6).
 
@@ -194,12 +224,16 @@ class _Fields:
             self.fail(key, f"expected a number <= {hi}, got {value!r}")
         return float(value)
 
-    def text(self, key: str, default: Any = ..., choices: Sequence[str] | None = None) -> str:
+    def text(self, key: str, default: Any = ..., choices: Sequence[str] | None = None,
+             longest: int = MAX_NAME_CHARS) -> str:
         value = self.raw(key, default)
         if value is None and default is None:
             return None  # type: ignore[return-value]
         if not isinstance(value, str):
             self.fail(key, f"expected a string, got {value!r}")
+        if len(value) > longest:
+            self.fail(key, f"expected a string of at most {longest} characters, got "
+                      f"{len(value)}")
         if choices is not None and value not in choices:
             self.fail(key, f"expected one of {', '.join(choices)}, got {value!r}")
         return value
@@ -213,10 +247,12 @@ class _Fields:
     def sub(self, key: str, default: Any = ...) -> _Fields:
         return _Fields(self.raw(key, default), self.where(key), self.source)
 
-    def items(self, key: str) -> list[tuple[str, Any]]:
+    def items(self, key: str, most: int) -> list[tuple[str, Any]]:
         value = self.raw(key)
         if not isinstance(value, list) or not value:
             self.fail(key, f"expected a non-empty list, got {_kind(value)}")
+        if len(value) > most:
+            self.fail(key, f"expected at most {most} entries, got {len(value)}")
         return [(f"{self.where(key)}[{i}]", v) for i, v in enumerate(value)]
 
     def done(self) -> None:
@@ -244,7 +280,7 @@ def _pose(f: _Fields, heading_key: str = "yaw_deg") -> tuple[float, float, float
 
 def _xy_list(f: _Fields, key: str) -> list[tuple[float, float]]:
     out = []
-    for where, item in f.items(key):
+    for where, item in f.items(key, MAX_SEGMENTS):
         if (not isinstance(item, list) or len(item) != 2
                 or not all(isinstance(v, int | float) and not isinstance(v, bool) for v in item)):
             raise MissionError(f"{f.source}: {where}: expected [x_m, y_m], got {item!r}")
@@ -335,7 +371,7 @@ def _shape(f: _Fields, n: int) -> F.Shape:
                         math.radians(g.number("opening_deg", 60.0, lo=0, hi=360)))
     elif kind == "custom":
         dist, bearing = [], []
-        for where, item in g.items("followers"):
+        for where, item in g.items("followers", MAX_ROBOTS):
             h = _Fields(item, where, f.source)
             dist.append(h.number("l_m", positive=True))
             bearing.append(math.radians(h.number("bearing_deg")))
@@ -354,15 +390,20 @@ def _shape(f: _Fields, n: int) -> F.Shape:
 def parse_mission(data: Any, source: str = "<mission>") -> Mission:
     top = _Fields(data, "", source)
     name = top.text("name")
-    description = top.text("description", "")
-    duration = top.number("duration_s", positive=True)
-    t0 = top.number("t0_s", 0.1, positive=True, hi=1.0)
+    description = top.text("description", "", longest=MAX_TEXT_CHARS)
+    duration = top.number("duration_s", positive=True, hi=MAX_DURATION_S)
+    t0 = top.number("t0_s", 0.1, positive=True, hi=MAX_T0_S)
+    if t0 < MIN_T0_S:
+        top.fail("t0_s", f"expected a control period of at least {MIN_T0_S} s: it is a whole "
+                 "multiple of the robots' SIP cycle (0.1 s on a P3-DX: 0.1, 0.2, ..., 1.0), "
+                 f"got {t0!r}")
     paper = top.number("paper_error_mm", None, positive=True)
 
     robots = []
-    for where, item in top.items("robots"):
+    for where, item in top.items("robots", MAX_ROBOTS):
         r = _Fields(item, where, source)
-        robots.append(RobotSpec(r.text("name"), _pose(r.sub("start")), r.text("url", None)))
+        robots.append(RobotSpec(r.text("name"), _pose(r.sub("start")),
+                                r.text("url", None, longest=MAX_TEXT_CHARS)))
         r.done()
     names = [r.name for r in robots]
     if len(set(names)) != len(names):
@@ -377,8 +418,11 @@ def parse_mission(data: Any, source: str = "<mission>") -> Mission:
     heading = math.radians(rstart.number("heading_deg", 0.0))
     rstart.done()
     segments: list[T.Segment] = []
-    for where, item in ref.items("segments"):
+    for where, item in ref.items("segments", MAX_SEGMENTS):
         segments += _segment(where, item, source)
+        if len(segments) > MAX_SEGMENTS:
+            ref.fail("segments", f"expected at most {MAX_SEGMENTS} segments (a polyline "
+                     "counts its lines, pauses and turns), got more")
     ref.done()
     try:
         reference = T.Reference(segments, start=start, heading=heading)
@@ -386,7 +430,7 @@ def parse_mission(data: Any, source: str = "<mission>") -> Mission:
         raise MissionError(f"{source}: reference: {exc}") from None
 
     changes = []
-    for where, item in top.items("formation"):
+    for where, item in top.items("formation", MAX_FORMATION_CHANGES):
         c = _Fields(item, where, source)
         t_s = c.number("t_s", lo=0)
         try:
@@ -424,7 +468,7 @@ def parse_mission(data: Any, source: str = "<mission>") -> Mission:
     emu = top.sub("emulator", {})
     scale: list[tuple[float, ...]] = []
     if emu.has("theta_scale"):
-        for where, item in emu.items("theta_scale"):
+        for where, item in emu.items("theta_scale", MAX_ROBOTS):
             if (not isinstance(item, list) or len(item) != 6
                     or not all(isinstance(v, int | float) and v > 0 for v in item)):
                 raise MissionError(f"{source}: {where}: expected a list of 6 factors > 0, "
@@ -454,6 +498,9 @@ def load_mission(path: str | Path) -> Mission:
 
 # ---------------------------------------------------------------------------------------------
 # The control step
+
+#: Samples per block of the controller's reference tables (see MissionController._block).
+_BLOCK = 256
 
 
 @dataclass
@@ -492,7 +539,6 @@ class MissionController:
         self.law = c.law
         self._posture: PostureController | None = None
         self._posture_goal: tuple[float, float, float] | None = None
-        self._goals = self._hold_goals()
         n = len(self.a)
         self.accel = None if accel is None else np.broadcast_to(np.asarray(accel, float), (n, 2))
         self._last = np.zeros((n, 2))
@@ -506,7 +552,7 @@ class MissionController:
 
     def change_formation(self, mission: Mission) -> None:
         """Take ``mission``'s formation schedule from now on (a fleet's formation change).
-        A different reference object is tabulated again (a few ms per minute of mission)."""
+        A different reference object is tabulated again (lazily, a block at a time)."""
         if mission.n_robots != self.m.n_robots:
             raise ValueError(f"change_formation: {mission.n_robots} robots, the controller has "
                              f"{self.m.n_robots}")
@@ -514,7 +560,6 @@ class MissionController:
         self.m = mission
         if mission.reference is not old.reference:
             self._tabulate()
-            self._goals = self._hold_goals()
 
     def _heading_of(self, t: FloatArray) -> FloatArray:
         """The reference heading averaged over t +- heading_smoothing_s (the reference is known
@@ -527,21 +572,35 @@ class MissionController:
         return np.remainder(psi.mean(axis=1) + np.pi, 2 * np.pi) - np.pi
 
     def _tabulate(self) -> None:
-        """The reference and the formation heading on a half-sample grid, computed once: the
-        control step asks for them at (k + delay) T0 and one sample later."""
-        step = self.m.t0_s / 2
-        self._grid_step = step
-        ts = np.arange(int(round(self.m.duration_s / step)) + 12) * step
-        ref = self.m.reference.sample(ts)
-        self._grid = (np.asarray(ref.x, float), np.asarray(ref.y, float), self._heading_of(ts))
+        """Forget the reference tables (a new reference): they are built again on demand."""
+        self._grid_step = self.m.t0_s / 2
+        self._blocks: dict[int, tuple[FloatArray, FloatArray, FloatArray]] = {}
+        self._stop: tuple[int, int, tuple[float, float, float] | None] | None = None
+
+    def _block(self, b: int) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """Block ``b`` of the reference and formation heading on the half-sample grid (the
+        control step asks for them at (k + delay) T0 and one sample later). Built when first
+        asked for and kept with the one before it only: the memory of the tables is two
+        blocks, whatever the mission's duration."""
+        block = self._blocks.get(b)
+        if block is None:
+            ts = (b * _BLOCK + np.arange(_BLOCK)) * self._grid_step
+            ref = self.m.reference.sample(ts)
+            block = (np.asarray(ref.x, float), np.asarray(ref.y, float), self._heading_of(ts))
+            for old in [key for key in self._blocks if key not in (b - 1, b)]:
+                del self._blocks[old]
+            self._blocks[b] = block
+        return block
 
     def formation_heading(self, t: float) -> float:
         return float(self._reference_at(t)[2])
 
     def _reference_at(self, t: float) -> tuple[float, float, float]:
         i = int(round(t / self._grid_step))
-        if 0 <= i < len(self._grid[0]) and abs(i * self._grid_step - t) < 1e-9:
-            return (float(self._grid[0][i]), float(self._grid[1][i]), float(self._grid[2][i]))
+        if i >= 0 and abs(i * self._grid_step - t) < 1e-9:
+            x, y, heading = self._block(i // _BLOCK)
+            j = i % _BLOCK
+            return (float(x[j]), float(y[j]), float(heading[j]))
         ref = self.m.reference.sample(t)
         return (float(ref.x), float(ref.y), float(self._heading_of(np.array([t]))[0]))
 
@@ -551,24 +610,30 @@ class MissionController:
             heading = leader_psi
         return F.desired_formation((x, y), heading, self.m.shape_at(t))
 
-    def _hold_goals(self) -> list[tuple[float, float, float] | None]:
-        """Per sample k, the leader's goal pose while the reference is stopped: the pose the
-        stop ends with (its position, with the heading reached by any turn in it)."""
+    def _goal(self, k: int) -> tuple[float, float, float] | None:
+        """The leader's goal pose at sample k while the reference is stopped (None while it
+        moves): the pose the stop ends with, at its last sample (its position, with the
+        heading reached by any turn in it). Found by looking ahead a block at a time, once
+        per stop."""
         t0 = self.m.t0_s
-        ts = np.arange(int(round(self.m.duration_s / t0)) + 2) * t0
-        ref = self.m.reference.sample(ts)
-        goals: list[tuple[float, float, float] | None] = [None] * len(ts)
-        k = len(ts) - 1
-        goal = None
-        while k >= 0:
-            if ref.moving[k]:
-                goal = None
-            else:
-                if goal is None:  # the last sample of a stop, walking backwards
-                    goal = (float(ref.x[k]), float(ref.y[k]), float(ref.psi[k]))
-                goals[k] = goal
-            k -= 1
-        return goals
+        last = int(round(self.m.duration_s / t0)) + 1  # samples past the end hold the end
+        k = min(k, last)
+        if self._stop is not None and self._stop[0] <= k < self._stop[1]:
+            return self._stop[2]
+        if self.m.reference.sample(k * t0).moving:
+            return None
+        end = k + 1
+        while end <= last:
+            ks = np.arange(end, min(end + _BLOCK, last + 1))
+            moving = np.nonzero(np.asarray(self.m.reference.sample(ks * t0).moving))[0]
+            if moving.size:
+                end = int(ks[moving[0]])
+                break
+            end = int(ks[-1]) + 1
+        ref = self.m.reference.sample((end - 1) * t0)
+        goal = (float(ref.x), float(ref.y), float(ref.psi))
+        self._stop = (k, end, goal)
+        return goal
 
     def step(self, k: int, states: FloatArray) -> StepResult:
         """``states`` ``(N, 5)``: measured offset-point (x, y, psi, u, w) at sample k."""
@@ -593,8 +658,7 @@ class MissionController:
         eta *= np.minimum(1.0, self.eta_max / np.maximum(speed, 1e-12))[:, None]
         ud, wd = F.velocity_map(eta, s[:, 2], self.a)
         mode = "track"
-        ahead = k + 1 + math.ceil(delay)
-        goal = self._goals[min(ahead, len(self._goals) - 1)]
+        goal = self._goal(k + 1 + math.ceil(delay))
         if goal is not None:
             if self._posture is None or self._posture_goal != goal:
                 self._posture = PostureController(goal, self.a[0], v_max=0.3,

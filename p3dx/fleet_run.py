@@ -22,7 +22,13 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from p3dx.control.mission import Mission, MissionController, RunRecord
+from p3dx.control.mission import (
+    Mission,
+    MissionController,
+    MissionError,
+    RunRecord,
+    control_every,
+)
 from p3dx.control.model import axle_pose
 from p3dx.driver import DriverCore, RobotState
 from p3dx.emulator import Faults, RobotSpec, World
@@ -331,10 +337,21 @@ def run_mission(mission: Mission, fleet: Fleet, *,
         w_max = np.array([lim[1] for lim in fleet.limits])
         accel = np.array(fleet.accels) if fleet.accels else None
         ctl = MissionController(mission, theta, a, v_max, w_max, accel)
+        try:
+            every = max(control_every(mission.t0_s, p.sip_cycle_s, mission.source)
+                        for p in fleet.params)
+        except MissionError as exc:
+            raise FleetError(str(exc)) from None
         total = steps if steps is not None else int(round(mission.duration_s / mission.t0_s))
         cols: dict[str, list[Any]] = {k: [] for k in
                                       ("xy", "psi", "xi_d", "z", "zd", "u", "w", "uc", "wc")}
+        res = None
         for k in range(total):
+            # A period of several SIP cycles: the command is held (sent again on each SIP,
+            # so the driver's command timeout never stops the robot) until the k-th SIP.
+            for _ in range(every - 1 if res is not None else 0):
+                fleet.wait_cycle()
+                fleet.command(res.uc, res.wc)
             cycle = fleet.wait_cycle()
             res = ctl.step(k, cycle.measured)
             fleet.command(res.uc, res.wc)

@@ -196,3 +196,81 @@ def test_axle_start_and_offset_point_are_inverse(x: float, y: float, yaw: float,
     ax, ay, ayaw = axle_start((x, y, yaw), a)
     state = SimpleNamespace(x=ax, y=ay, yaw=ayaw, v=0.3, w=-0.2)  # what a RobotState offers
     assert offset_state(state, a) == pytest.approx((x, y, yaw, 0.3, -0.2), abs=1e-9)
+
+
+# ---------------------------------------------------------------------------------------------
+# Bounds: nothing a file or a message sets can exhaust the computer (issue 9, item 2)
+
+
+def test_a_tiny_control_period_is_refused_at_once() -> None:
+    # t0_s 1e-9 once asked for 149 GiB of tables; it must fail in the parser, quickly, saying
+    # which values work.
+    import time
+
+    data = base()
+    data["t0_s"] = 1e-9
+    started = time.perf_counter()
+    with pytest.raises(MissionError) as info:
+        parse_mission(data, "m.yaml")
+    assert time.perf_counter() - started < 0.5
+    message = str(info.value)
+    assert "m.yaml: t0_s" in message and "SIP" in message and "0.1" in message
+
+
+@pytest.mark.parametrize(
+    ("edit", "words"),
+    [
+        (lambda d: d.__setitem__("duration_s", 1e7), ["duration_s", "<= 3600"]),
+        (lambda d: d.__setitem__("robots", [dict(d["robots"][0], name=f"r{i}")
+                                            for i in range(40)]), ["robots", "at most"]),
+        (lambda d: d["reference"].__setitem__("segments", [{"hold": {"duration_s": 1}}] * 5000),
+         ["reference.segments", "at most"]),
+        (lambda d: d.__setitem__("description", "x" * 100_000), ["description", "at most"]),
+        (lambda d: d["robots"][0].__setitem__("name", "r" * 1000), ["robots[0].name", "at most"]),
+        (lambda d: d.__setitem__("formation", [dict(d["formation"][0], t_s=float(i))
+                                               for i in range(5000)]), ["formation", "at most"]),
+    ],
+)
+def test_every_size_a_file_sets_is_bounded(edit, words) -> None:
+    data = base()
+    edit(data)
+    with pytest.raises(MissionError) as info:
+        parse_mission(data, "m.yaml")
+    for word in words:
+        assert word in str(info.value)
+
+
+def test_a_one_hour_missions_controller_memory_is_bounded() -> None:
+    # The controller used to tabulate the whole mission when built (a daemon built it twice):
+    # memory grew with duration / t0. Now the tables are built lazily, a block at a time.
+    import tracemalloc
+
+    data = base()
+    data["duration_s"] = 3600
+    data["reference"]["segments"] = [{"circle": {"radius_m": 5.0, "speed_mps": 0.3,
+                                                 "turns": 40}},
+                                     {"hold": {"duration_s": 1800, "heading_deg": 90}}]
+    data["formation"] = data["formation"][:1]
+    mission = parse_mission(data, "m.yaml")
+    n = mission.n_robots
+    states = np.zeros((n, 5))
+
+    def controller() -> MissionController:
+        return MissionController(mission, np.tile(M.THETA_PAPER, (n, 1)), np.full(n, M.A_PAPER),
+                                 np.full(n, 1.2), np.full(n, math.radians(300)))
+
+    controller().step(0, states)  # the modules numpy imports on first use are not the mission's
+    tracemalloc.start()
+    try:
+        ctl = controller()
+        for k in (0, 1, 2, 18_000, 18_001, 20_000, 35_999):
+            ctl.step(k, states)
+        _, peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    print(f"controller peak {peak} bytes")
+    assert peak < CONTROLLER_MEMORY_BOUND_BYTES, peak
+
+
+# The bound the README states for one mission's controller, whatever its duration.
+CONTROLLER_MEMORY_BOUND_BYTES = 1_000_000

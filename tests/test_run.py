@@ -186,3 +186,44 @@ def test_missions_with_calibrated_theta_meet_the_robust_target(tmp_path) -> None
         result = run_mission(mission, LockstepFleet(mission, identified, faults=faults))
         m = mission_metrics(mission, result.record, result.names)
         assert m["ss_max_mm"] < 40.0, (name, m)
+
+
+def _mission_file(tmp_path, name: str, **top) -> str:
+    import yaml
+
+    data = yaml.safe_load(fixture("missions", f"{name}.yaml").read_text())
+    data.update(top)
+    path = tmp_path / f"{name}-edited.yaml"
+    path.write_text(yaml.safe_dump(data))
+    return str(path)
+
+
+def test_a_longer_control_period_steps_on_every_kth_sip(tmp_path) -> None:
+    # t0_s 0.2 once stepped on every 0.1 s SIP: the mission ran in half its time. Now the
+    # controller steps on every second SIP and holds its command in between.
+    args = args_for("exp-line", duration=30.0)
+    args.mission = _mission_file(tmp_path, "exp-line", t0_s=0.2)
+    mission = run_tool.resolve_mission(args)
+    seen: list[float] = []
+    from p3dx import fleet_run as R
+
+    fleet = R.LockstepFleet(mission)
+    original = fleet.wait_cycle
+    fleet.wait_cycle = lambda: seen.append(fleet.now) or original()  # type: ignore[method-assign]
+    run = R.run_mission(mission, fleet)
+    assert len(run.record.t) == 150
+    assert run.record.t[-1] == pytest.approx(29.8)
+    # 299 SIPs for 150 steps, the last step at 29.8 s of mission time on the robots' clock.
+    assert len(seen) == 299
+    assert seen[-1] - seen[0] == pytest.approx(29.8, abs=0.01)
+    m = mission_metrics(mission, run.record, run.names)
+    assert m["ss_max_mm"] < 15.0, m
+
+
+def test_a_period_the_sip_cycle_cannot_give_is_refused(tmp_path) -> None:
+    path = _mission_file(tmp_path, "exp-line", t0_s=0.15)
+    out = subprocess.run([sys.executable, "-m", "p3dx", "run", path, "--duration", "2"],
+                         capture_output=True, text=True, timeout=60)
+    assert out.returncode == 2, out
+    assert "t0_s" in out.stderr and "0.1, 0.2, 0.3" in out.stderr and "0.15" in out.stderr
+    assert "Traceback" not in out.stderr
