@@ -110,7 +110,7 @@ def gains_from_k(
 
 
 def velocity_ratio(theta: ArrayLike, t0: float, ku: ArrayLike) -> FloatArray:
-    """Steady ``u/ud`` under eq. (23) as printed, at w = 0 (NOTES.md's rho).
+    """Steady ``u/ud`` under eq. (23) as printed, at w = 0 (docs/paper-NOTES.md's rho).
 
     rho = (ku*theta1/t0) / (ku*theta1/t0 + (1 - ku)*theta4). The formation law "paper" then
     lags by v*t0*(1/(k*rho) - 1); the law "feedforward" by v*t0*(1 - rho)/(k*rho).

@@ -263,8 +263,8 @@ class _Field:
     note: str  # meaning and source, shown in the YAML comment
 
 
-_P62 = "PROTOCOL.md 6.2"
-_FLASH = "ARCOS FLASH, PROTOCOL.md 4.4"
+_P62 = "docs/PROTOCOL.md 6.2"
+_FLASH = "ARCOS FLASH, docs/PROTOCOL.md 4.4"
 
 _FIELDS: dict[str, _Field] = {
     "model": _Field(_text, "name", "robot model or individual robot this file describes"),
