@@ -1,10 +1,16 @@
 """`Robot`: the threaded shell that moves bytes between a `DriverCore` and a pyserial port.
 
 One reader thread per robot waits in ``select`` on the port (no busy loop) until bytes come or
-the core's next deadline; it feeds the core, writes what the core wants written and hands the
-events to listeners. Commands from any thread run the core under a lock and write their bytes
-at once, so a controller called back on a fresh SIP gets its command on the wire within the
-same thread turn.
+the core's next deadline; it feeds the core, runs its timers (keep-alive, command timeout,
+Lost), writes what the core wants written and publishes the states. It never runs user code:
+listeners (`on_state`, `on_event`) run on a second thread, the dispatcher, so a callback that
+blocks delays neither the safety timers nor the link (issue 9). A listener call that takes
+longer than ``slow_callback_s`` is reported (warning log, ``slow_callbacks`` counter, once per
+call, while it is still running); a dispatcher that falls behind hands a listener only the
+newest of the states that queued up (``states_skipped``), since acting on an old state is
+worse than skipping it. Commands from any thread run the core under a lock and write their
+bytes at once, so a controller called back on a fresh SIP gets its command on the wire one
+thread hand-off after the SIP arrived.
 
 Any URL pyserial opens works: a device path (opened with ``exclusive=True``), ``hwgrep://…``,
 ``socket://host:port`` (TCP, e.g. the emulator or MobileSim), a pty path.
@@ -17,6 +23,7 @@ and at interpreter exit) stops the robot, disables the motors, sends CLOSE 1 and
 from __future__ import annotations
 
 import atexit
+import collections
 import errno
 import logging
 import os
@@ -149,9 +156,10 @@ class Robot:
     """A connected Pioneer. Use `Robot.connect`; close it (or use ``with``) when done.
 
     State: `state` (latest `RobotState`), `wait_state`, `states`, `on_state` callbacks (run in
-    the reader thread: keep them short; commands from them go out at once). Events (`Lost`,
-    `Reconnected`, `CommandTimeout` …): `on_event`. Commands return False when the robot is not
-    connected (during a reconnection, say): they are dropped, not queued.
+    the dispatcher thread, never in the reader: a slow one is reported and skips states, it
+    cannot stop the timers; commands from them go out at once). Events (`Lost`,
+    `Reconnected`, `CommandTimeout` …): `on_event`, every one, in order. Commands return False
+    when the robot is not connected (during a reconnection, say): they are dropped, not queued.
     """
 
     def __init__(
@@ -165,6 +173,7 @@ class Robot:
         initial_pose: tuple[float, float, float] = (0.0, 0.0, 0.0),
         command_timeout: float | None = 0.6,
         reconnect: bool = True,
+        slow_callback_s: float = 0.2,
         **core_options: Any,
     ) -> None:
         if isinstance(params, (str, os.PathLike)):
@@ -199,6 +208,18 @@ class Robot:
         #: monotonic time right after the last write to the port returned
         self.last_tx_time = 0.0
         self.callback_errors = 0
+        #: listener calls that ran longer than ``slow_callback_s``
+        self.slow_callbacks = 0
+        #: states a lagging dispatcher did not hand to listeners (a newer one was waiting)
+        self.states_skipped = 0
+        self.slow_callback_s = slow_callback_s
+        # The dispatcher: events for listeners, handed over by the reader thread.
+        self._pending: collections.deque[Event] = collections.deque()
+        self._pending_cond = threading.Condition()
+        self._dispatcher: threading.Thread | None = None
+        self._dispatch_stop = False
+        # (listener, start time, reported) of the listener call running now, if any
+        self._running_call: tuple[Callable[[Any], None], float, list[bool]] | None = None
         self._wall_offset = time.time() - time.monotonic()
         self._log, self._own_log = self._make_log(log)
         self._tx_decoder = P.Decoder("client")
@@ -249,6 +270,9 @@ class Robot:
             self._pump(now)
         _OPEN_ROBOTS.add(self)
         _install_signals()
+        self._dispatcher = threading.Thread(target=self._dispatch_loop,
+                                            name=f"p3dx-{self.name}-callbacks", daemon=True)
+        self._dispatcher.start()
         self._thread = threading.Thread(target=self._run, name=f"p3dx-{self.name}",
                                         daemon=True)
         self._thread.start()
@@ -312,6 +336,8 @@ class Robot:
         with self._lock:
             out = self.core.counters()
         out["callback_errors"] = self.callback_errors
+        out["slow_callbacks"] = self.slow_callbacks
+        out["states_skipped"] = self.states_skipped
         return out
 
     # -- state access ----------------------------------------------------------------------
@@ -477,6 +503,8 @@ class Robot:
                 events += self.core.take_events()
             if events:
                 self._dispatch(events)
+            if self._running_call is not None:
+                self._check_slow_call(now)
             if data and self._log is not None:
                 # After the callbacks: a controller's command does not wait for the log.
                 self._log_rx(now, data)
@@ -543,6 +571,8 @@ class Robot:
             pass
 
     def _dispatch(self, events: list[Event]) -> None:
+        """Publish events (reader thread): the latest state, the state queues, the connect
+        result and the log at once; listeners get them on the dispatcher thread."""
         for ev in events:
             if isinstance(ev, State):
                 st = ev.state
@@ -558,8 +588,6 @@ class Robot:
                             except (queue.Empty, queue.Full):
                                 pass
                     self._cond.notify_all()
-                for listener in self._listeners:
-                    self._call(listener.callback, st)
                 if self._log is not None:
                     self._log_state(st)
                 continue
@@ -572,16 +600,64 @@ class Robot:
                 with self._cond:
                     self._failure = ev.reason
                     self._cond.notify_all()
-            for listener in self._listeners:
-                if not listener.states_only:
-                    self._call(listener.callback, ev)
+        if self._listeners:
+            with self._pending_cond:
+                self._pending.extend(events)
+                self._pending_cond.notify()
+
+    def _dispatch_loop(self) -> None:
+        """The dispatcher thread: run the listeners on the events the reader published."""
+        while True:
+            with self._pending_cond:
+                self._pending_cond.wait_for(lambda: self._pending or self._dispatch_stop)
+                if not self._pending:
+                    return
+                batch = list(self._pending)
+                self._pending.clear()
+            newest_state = max((i for i, ev in enumerate(batch) if isinstance(ev, State)),
+                               default=-1)
+            for i, ev in enumerate(batch):
+                if isinstance(ev, State):
+                    if i != newest_state:
+                        self.states_skipped += 1
+                        continue
+                    for listener in self._listeners:
+                        self._call(listener.callback, ev.state)
+                    continue
+                for listener in self._listeners:
+                    if not listener.states_only:
+                        self._call(listener.callback, ev)
 
     def _call(self, callback: Callable[[Any], None], arg: Any) -> None:
+        reported = [False]
+        started = time.monotonic()
+        self._running_call = (callback, started, reported)
         try:
             callback(arg)
-        except Exception:  # noqa: BLE001 - a listener's bug must not kill the reader
+        except Exception:  # noqa: BLE001 - a listener's bug must not kill the dispatcher
             self.callback_errors += 1
             log.exception("%s: listener %r failed", self.name, callback)
+        finally:
+            self._running_call = None
+        took = time.monotonic() - started
+        if not reported[0] and took > self.slow_callback_s:
+            self._report_slow(callback, took, done=True)
+
+    def _check_slow_call(self, now: float) -> None:
+        """Reader thread: report a listener call still running past ``slow_callback_s``."""
+        running = self._running_call
+        if running is None:
+            return
+        callback, started, reported = running
+        if not reported[0] and now - started > self.slow_callback_s:
+            reported[0] = True
+            self._report_slow(callback, now - started, done=False)
+
+    def _report_slow(self, callback: Callable[[Any], None], took: float, done: bool) -> None:
+        self.slow_callbacks += 1
+        log.warning("%s: slow callback %r: %s %.2f s (limit %.2f s); the driver's timers run "
+                    "regardless, newer states replace the ones it misses", self.name, callback,
+                    "took" if done else "running for", took, self.slow_callback_s)
 
     # -- logging ---------------------------------------------------------------------------
 
@@ -658,6 +734,14 @@ class Robot:
         thread = self._thread
         if thread is not None and thread is not threading.current_thread():
             thread.join(timeout=2.0)
+        # The dispatcher delivers what the reader published, then ends; a listener stuck
+        # for good is not waited for past 2 s (the robot is already stopped and closed).
+        with self._pending_cond:
+            self._dispatch_stop = True
+            self._pending_cond.notify()
+        dispatcher = self._dispatcher
+        if dispatcher is not None and dispatcher is not threading.current_thread():
+            dispatcher.join(timeout=2.0)
         with self._lock:
             port, self._port = self._port, None
         self._close_port(port)
