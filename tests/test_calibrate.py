@@ -112,10 +112,19 @@ def check_logged_run(log: Path) -> None:
 def test_emulated_run_fits_a_small_space(tmp_path: Path,
                                          capsys: pytest.CaptureFixture[str]) -> None:
     log = tmp_path / "small.mcap"
-    assert cli.main(["calibrate", "--emulated", "--quick", "--space", "1.5x1.3",
-                     "--theta-scale", "0.8,0.8,1,0.8,1,0.8", "--log", str(log),
-                     "--out", str(tmp_path / "r.yaml"), "--json", "--quiet"]) == 0
+    argv = ["calibrate", "--emulated", "--quick", "--space", "1.5x1.3",
+            "--theta-scale", "0.8,0.8,1,0.8,1,0.8", "--log", str(log),
+            "--out", str(tmp_path / "r.yaml"), "--json", "--quiet"]
+    # The short excitation has no held circles: theta3 and theta5 are not pinned down, so
+    # calibrate refuses to write them, and writes them marked only when forced.
+    assert cli.main(argv) == 2
+    err = capsys.readouterr().err
+    assert "theta5 is not excited" in err and "--force" in err
+    assert not (tmp_path / "r.yaml").exists()
+    assert cli.main(argv + ["--force"]) == 0
     res = json.loads(capsys.readouterr().out)
+    assert res["forced"] and any("theta5" in p for p in res["problems"])
+    assert (tmp_path / "r.yaml").read_text().startswith("# NOT VALIDATED: written with --force")
     area = C.parse_space("1.5x1.3", PARAMS)
     states = [r.data for r in read(log) if r.topic == "/robot/state"]
     assert max(abs(s["x"]) for s in states) <= area.abort_half[0]
@@ -141,7 +150,7 @@ def test_calibrate_a_robot_over_tcp_then_its_log(tmp_path: Path,
         try:
             rc = cli.main(["calibrate", f"socket://127.0.0.1:{srv.endpoints[0].tcp[1]}",
                            "--quick", "--log", str(log), "--out", str(out), "--json",
-                           "--quiet"])
+                           "--quiet", "--force"])
         finally:
             srv.stop()
             thread.join(5.0)
@@ -164,7 +173,7 @@ def test_calibrate_a_robot_over_tcp_then_its_log(tmp_path: Path,
 
     # The log alone gives the same fit.
     assert cli.main(["calibrate", "--log", str(log), "--out", str(tmp_path / "again.yaml"),
-                     "--json"]) == 0
+                     "--json", "--force"]) == 0
     second = json.loads(capsys.readouterr().out)
     np.testing.assert_allclose(second["theta"], first["theta"], rtol=1e-9)
     assert second["validation"]["r2_u"] == pytest.approx(first["validation"]["r2_u"])
@@ -421,6 +430,61 @@ def test_a_log_without_raw_bytes_uses_the_command_topic(tmp_path: Path) -> None:
         C.calibrate(full, PARAMS, latency_s=0.0)
 
 
+def test_a_lockstep_run_log_fits_per_robot(tmp_path: Path,
+                                           capsys: pytest.CaptureFixture[str]) -> None:
+    """`p3dx run --log` (lock-step) records raw bytes only: the states come from the SIPs in
+    them, and each robot of the formation is fitted on its own with --name."""
+    log = tmp_path / "run.mcap"
+    assert cli.main(["run", "sim-circle", "--duration", "30", "--log", str(log)]) == 0
+    capsys.readouterr()
+    assert cli.main(["calibrate", "--log", str(log)]) == 2
+    assert "several robots (r1, r2, r3); choose one with --name" in capsys.readouterr().err
+    rec = C.recording_from_log(log, "r2")
+    cycles = [r.data for r in read(log) if r.topic == "/mission/formation"]
+    # The SIP-derived states are the driver's: the run's controller measured the same
+    # velocities (its `measured` rows: x, y, psi, u, w) at every cycle.
+    assert rec.samples >= len(cycles)
+    u_run = np.array([c["measured"][1][3] for c in cycles])
+    w_run = np.array([c["measured"][1][4] for c in cycles])
+    assert max(abs(u_run)) > 0.1 and max(abs(w_run)) > 0.1
+    assert any(np.allclose(u_run, rec.v[k:k + len(cycles)], atol=1e-9)
+               and np.allclose(w_run, rec.w[k:k + len(cycles)], atol=1e-9) for k in range(3))
+    out = tmp_path / "r2.yaml"
+    rc = cli.main(["calibrate", "--log", str(log), "--name", "r2", "--out", str(out), "--json",
+                   "--force"])
+    assert rc == 0
+    res = json.loads(capsys.readouterr().out)
+    assert res["robot"] == "r2"
+    for i in (0, 1, 3, 5):  # the formation's start transient excites the main parameters
+        assert res["theta"][i] == pytest.approx(THETA_PAPER[i], rel=0.03)
+    assert load_params(out).theta == pytest.approx(res["theta"])
+
+
+def test_a_fit_the_data_cannot_support_is_refused() -> None:
+    """The issue's real-time run: the held-out block did not vary (R² nan) and theta5 came out
+    -0.000229 ± 0.0097 against a nominal -0.0037. Both are named; a good fit passes."""
+    t = np.arange(20) * 0.1
+    flat = C.Validation(t, np.zeros(20), np.zeros(20), np.zeros(20), np.zeros(20))  # stopped
+    theta = list(THETA_PAPER)
+    theta[4] = -0.000229
+    stderr = [1e-4, 1e-4, 1e-5, 1e-4, 0.0097, 1e-4]
+    problems = C.trust_problems(theta, stderr, THETA_PAPER, flat)
+    assert len(problems) == 3
+    assert problems[0].startswith("theta5 is not excited by the data: -0.000229 ± 0.0097")
+    assert "R² of u is undefined" in problems[1] and "R² of omega is undefined" in problems[2]
+    moving = np.sin(t)
+    good = C.Validation(t, moving, moving, moving + 1e-3, moving - 1e-3)
+    stderr[4] = 0.0005
+    assert C.trust_problems(THETA_PAPER, stderr, THETA_PAPER, good) == []
+    stderr[0] = float("nan")
+    assert C.trust_problems(THETA_PAPER, stderr, THETA_PAPER, good)[0].startswith("theta1")
+    poor = C.Validation(t, moving, moving, moving, 0.2 * moving)
+    stderr[0] = 1e-4
+    problems = C.trust_problems(THETA_PAPER, stderr, THETA_PAPER, poor)
+    assert problems == ["held-out R² of omega is -2.505 (< 0.9): the fitted model does not "
+                        "predict the robot"]
+
+
 def test_bad_logs_and_arguments_are_one_line_errors(tmp_path: Path,
                                                     capsys: pytest.CaptureFixture[str]) -> None:
     missing = tmp_path / "missing.mcap"
@@ -434,7 +498,7 @@ def test_bad_logs_and_arguments_are_one_line_errors(tmp_path: Path,
     with LogWriter(empty) as w:
         w.pose("robot", 1.0, 0.0, 0.0, 0.0)
     assert cli.main(["calibrate", "--log", str(empty)]) == 2
-    assert "no /<robot>/state messages" in capsys.readouterr().err
+    assert "no robot in the log" in capsys.readouterr().err
     two = tmp_path / "two.mcap"
     with LogWriter(two) as w:
         for name in ("a", "b"):

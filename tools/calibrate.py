@@ -16,6 +16,11 @@ robot leaves the area. Then it fits theta from the log, exactly as ``--log`` doe
 sockets, through every byte of the protocol), hundreds of times faster than real time, with
 theta off the paper's by ``--theta-scale`` and ``--noise`` m/s on the wheel velocities, and
 reports the errors against the true theta.
+
+The YAML is written only if the fit can stand behind every theta (each one's standard error
+small, the held-out block predicted: `p3dx.calibration.validation.trust_problems`); otherwise it
+says which theta the data do not excite and writes nothing (exit 2), or, with ``--force``,
+writes the file with a "NOT VALIDATED" header naming what failed.
 """
 
 from __future__ import annotations
@@ -66,6 +71,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "lock-step)")
     p.add_argument("--timeout", type=float, default=12.0,
                    help="seconds to wait for the robot's connection (default 12)")
+    p.add_argument("--force", action="store_true",
+                   help="write the YAML even if the data do not pin every theta down (the "
+                        "file is then marked as not validated)")
     p.add_argument("--json", action="store_true", help="print the result as one JSON object")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
 
@@ -492,8 +500,8 @@ def run_log(args: argparse.Namespace) -> dict[str, Any]:
     from p3dx.calibration import recording_from_log
     from p3dx.params import UnknownRobotError, builtin_params
 
-    rec = recording_from_log(args.log, robot=args.name)
     params = _load_params(args.params)
+    rec = recording_from_log(args.log, robot=args.name, params=params)
     if params is None:
         try:
             params = builtin_params(rec.subtype or "p3dx-sh")
@@ -596,18 +604,33 @@ def run(args: argparse.Namespace) -> int:
         cal = calibrate(res["recording"], base, latency_s=res["latency"])
     except CalibrationError as exc:
         raise ToolError(str(exc)) from None
-    when = time.strftime("%Y-%m-%d %H:%M")
-    params_to_yaml(calibrated_params(base, cal), args.out,
-                   extra_comment=yaml_comment(cal, when=when, excitation_s=res["excitation_s"]))
-    if args.plot:
+    if args.plot:  # also when refused: the plot shows what the data lack
         plot_fit(cal, args.plot)
+    problems = cal.trust_problems(base.theta)
+    if problems and not args.force:
+        print(format_report(cal, nominal=base.theta, truth=res["truth"],
+                            excitation_s=res["excitation_s"]), file=sys.stderr)
+        raise ToolError(f"{res['kind']}: not writing {args.out}: the data do not support this "
+                        "theta:\n  " + "\n  ".join(problems) + "\n(calibrate with a fuller "
+                        "excitation, or write it anyway with --force)")
+    when = time.strftime("%Y-%m-%d %H:%M")
+    comment = yaml_comment(cal, when=when, excitation_s=res["excitation_s"])
+    if problems:
+        # A forced file says so first: whoever later passes it to `run --params` sees why.
+        comment = "\n".join([f"NOT VALIDATED: written with --force although {len(problems)} "
+                              "check(s) failed:"] + [f"  {p}" for p in problems]
+                             + [comment])
+    params_to_yaml(calibrated_params(base, cal), args.out, extra_comment=comment)
     if args.json:
-        print(json.dumps(result_json(cal, res, args.out)))
+        print(json.dumps(result_json(cal, res, args.out) | {"problems": problems,
+                                                             "forced": bool(problems)}))
     else:
         print(format_report(cal, nominal=base.theta, truth=res["truth"],
                             excitation_s=res["excitation_s"]))
         print(f"  params: {args.out}" + (f"   log: {res['log']}" if res["log"] else "")
               + (f"   plot: {args.plot}" if args.plot else ""))
+        for problem in problems:
+            print(f"  NOT VALIDATED (--force): {problem}")
     return 0
 
 

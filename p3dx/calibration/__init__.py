@@ -76,7 +76,7 @@ from p3dx.calibration.recording import (
 )
 from p3dx.calibration.report import calibrated_params, format_report, theta_errors, yaml_comment
 from p3dx.calibration.runner import ExcitationRunner, Recentre
-from p3dx.calibration.validation import Validation
+from p3dx.calibration.validation import Validation, trust_problems
 
 __all__ = [
     "MARKER_TOPIC",
@@ -111,5 +111,6 @@ __all__ = [
     "nominal_segments",
     "swept_radius",
     "theta_errors",
+    "trust_problems",
     "yaml_comment",
 ]

@@ -24,7 +24,7 @@ from p3dx.calibration.ramps import (
     simulate_velocities,
 )
 from p3dx.calibration.recording import Recording
-from p3dx.calibration.validation import Validation
+from p3dx.calibration.validation import Validation, trust_problems
 from p3dx.control.model import ThetaFit, fit_theta
 from p3dx.params import RobotParams
 
@@ -51,6 +51,11 @@ class Calibration:
     source: str
     missing: int  # SIPs missing from the sequence (filled by interpolation)
     kernel_rounds: int
+
+    def trust_problems(self, nominal: Sequence[float]) -> list[str]:
+        """Why this theta cannot be written as the robot's (see
+        `p3dx.calibration.validation.trust_problems`); empty when it can."""
+        return trust_problems(self.theta, self.stderr, nominal, self.validation)
 
 
 def _sip_times(rec: Recording) -> tuple[FloatArray, float, float]:

@@ -9,6 +9,7 @@ log the project writes.
 from __future__ import annotations
 
 import base64
+import math
 import os
 import re
 from dataclasses import dataclass, field
@@ -18,6 +19,8 @@ from numpy.typing import NDArray
 
 from p3dx import protocol as P
 from p3dx.calibration.errors import CalibrationError
+from p3dx.odometry import Odometry
+from p3dx.params import RobotParams, UnknownRobotError, builtin_params
 
 FloatArray = NDArray[np.float64]
 
@@ -63,9 +66,13 @@ class RecordingBuilder:
     """Collects a `Recording`: ``tx(t, bytes)`` (what the client wrote), ``rx(t, bytes)``
     (for the CONFIG packet and SYNC2 subtype), ``state(...)`` per SIP, ``marker(...)``."""
 
-    def __init__(self, robot: str, source: str = "") -> None:
+    def __init__(self, robot: str, source: str = "", *, states_from_sips: bool = False,
+                 params: RobotParams | None = None) -> None:
         self.robot = robot
         self.source = source
+        # A log with raw bytes but no decoded states (a lock-step `p3dx run --log`): the
+        # states are the SIPs in the received bytes, turned into SI as the driver does.
+        self._sip_states = _SipStates(params) if states_from_sips else None
         self._tx = P.Decoder("client")
         self._rx = P.Decoder("robot")
         self.commands: list[tuple[float, P.Command]] = []
@@ -88,6 +95,8 @@ class RecordingBuilder:
                 self.config = pkt
             elif isinstance(pkt, P.Sync2Reply):
                 self.subtype = pkt.subtype.lower()
+            elif isinstance(pkt, P.Sip) and self._sip_states is not None:
+                self.rows.append(self._sip_states.row(t, pkt, self.subtype))
 
     def state(self, t: float, seq: int, x: float, y: float, yaw: float, v: float, w: float,
               enabled: bool) -> None:
@@ -108,6 +117,34 @@ class RecordingBuilder:
             self.subtype, sorted(self.markers, key=lambda m: m.seq), self.source)
 
 
+class _SipStates:
+    """SIPs → state rows (t, seq, x, y, yaw, v, w, motors enabled) with the conversions of
+    `p3dx.driver.DriverCore`: the pose by ARIA's odometry from the raw counters, v the mean
+    wheel speed, w the SIP's ROTVEL (else from the wheel speeds)."""
+
+    def __init__(self, params: RobotParams | None) -> None:
+        self.params = params
+        self.odometry = Odometry()
+        self.seq = 0
+
+    def row(self, t: float, sip: P.Sip, subtype: str | None
+            ) -> tuple[float, int, float, float, float, float, float, bool]:
+        if self.params is None:
+            try:
+                self.params = builtin_params(subtype or "p3dx-sh")
+            except UnknownRobotError:
+                self.params = builtin_params("p3dx-sh")
+        p = self.params
+        self.seq += 1
+        x, y, yaw = self.odometry.update(sip.xpos, sip.ypos, sip.thpos, p.dist_conv_factor,
+                                         p.angle_conv_factor)
+        vconv = p.vel_conv_factor / 1000.0
+        left, right = sip.l_vel * vconv, sip.r_vel * vconv
+        w = (sip.rotvel * 0.1 * math.pi / 180.0 if sip.rotvel is not None
+             else (right - left) * 500.0 * p.diff_conv_factor)
+        return (t, self.seq, x, y, yaw, (left + right) * 0.5, w, bool(sip.flags & 0x0001))
+
+
 _STATE_TOPIC = re.compile(r"/([A-Za-z0-9_\-]+)/state")
 _COMMAND_TOPIC = re.compile(r"/([A-Za-z0-9_\-]+)/command")
 _RAW_TOPIC = re.compile(r"/([A-Za-z0-9_\-]+)/raw/(rx|tx)")
@@ -119,11 +156,16 @@ _COMMAND_BY_NAME: dict[str, type[P.Command]] = {
 }
 
 
-def recording_from_log(path: str | os.PathLike[str], robot: str | None = None) -> Recording:
-    """Extract a `Recording` from an MCAP log written by `p3dx.link.Robot` (or this tool).
+def recording_from_log(path: str | os.PathLike[str], robot: str | None = None, *,
+                       params: RobotParams | None = None) -> Recording:
+    """Extract a `Recording` from any MCAP log the project writes: `p3dx.link.Robot`'s (a
+    real-time `p3dx run`, `p3dx daemon`, `p3dx calibrate` on a robot), `p3dx calibrate
+    --emulated`'s, or a lock-step `p3dx run --log`'s (raw bytes only).
 
-    States come from ``/<robot>/state``; commands from the raw ``/<robot>/raw/tx`` bytes
-    decoded as the firmware would, or, in a log without raw bytes, from ``/<robot>/command``
+    States come from ``/<robot>/state``, or where a robot has none, from the SIPs in its
+    ``/<robot>/raw/rx`` bytes (converted with ``params``, default the built-in ones of the
+    subtype its SYNC2 reply names); commands from the raw ``/<robot>/raw/tx`` bytes decoded
+    as the firmware would, or, in a log without raw bytes, from ``/<robot>/command``
     (``{"name", "fields"}`` messages, as `Robot` writes them); the CONFIG packet and subtype
     from ``/<robot>/raw/rx``; phase markers from ``/calibrate/segment``.
     """
@@ -136,10 +178,13 @@ def recording_from_log(path: str | os.PathLike[str], robot: str | None = None) -
         raise CalibrationError(f"{name}: no such file") from None
     except LogFormatError as exc:
         raise CalibrationError(str(exc)) from None
-    robots = sorted({m.group(1) for r in records if (m := _STATE_TOPIC.fullmatch(r.topic))})
+    with_states = {m.group(1) for r in records if (m := _STATE_TOPIC.fullmatch(r.topic))}
+    with_sips = {m.group(1) for r in records
+                 if (m := _RAW_TOPIC.fullmatch(r.topic)) and m.group(2) == "rx"}
+    robots = sorted(with_states | with_sips)
     if not robots:
-        raise CalibrationError(f"{name}: no /<robot>/state messages (a log of p3dx.link.Robot "
-                               "or of p3dx calibrate is needed)")
+        raise CalibrationError(f"{name}: no robot in the log (neither /<robot>/state messages "
+                               "nor /<robot>/raw/rx bytes)")
     if robot is None:
         if len(robots) > 1:
             raise CalibrationError(f"{name}: several robots ({', '.join(robots)}); "
@@ -147,7 +192,8 @@ def recording_from_log(path: str | os.PathLike[str], robot: str | None = None) -
         robot = robots[0]
     elif robot not in robots:
         raise CalibrationError(f"{name}: no robot {robot!r} (robots: {', '.join(robots)})")
-    b = RecordingBuilder(robot, source=name)
+    b = RecordingBuilder(robot, source=name, states_from_sips=robot not in with_states,
+                         params=params)
     raw_tx = False
     logged_commands: list[tuple[float, P.Command]] = []
     for r in records:
