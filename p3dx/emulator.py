@@ -6,51 +6,44 @@ Two ways to run the same cores (`p3dx.firmware.Firmware`), with the same bytes:
   returns what comes back at once; ``World.advance(now)`` returns, per robot, what is due by
   ``now`` (SIPs, delayed bytes); ``World.next_deadline()`` says when to call it next. No threads,
   no sockets: a mission runner drives driver cores and this world directly.
-* Real time, wall clock: `Server` serves every robot on a TCP port (8101, 8102, … like
-  MobileSim) and/or a pseudo-terminal in raw mode behind a symlink, with one thread and a
-  selector. Any serial client can open the pty; the emulator reads the line settings the client
-  set on it and garbles the bytes both ways while they do not match the firmware's HOST baud,
-  like a real UART at the wrong rate (serial links only).
+* Real time, wall clock: `p3dx.server.Server` serves the same world on TCP ports and
+  pseudo-terminals (re-exported here).
 
-Faults (`Faults`, per robot) act in both directions in both modes: dropped bytes, flipped bits,
-latency, a severed link; and in the robot: a SIP pause, wheel slip, eq. (1)'s delta, odometry
-and velocity noise, a scaled theta.
+Links (`p3dx.pacing.Pipe`, one per direction). A serial link runs at the baud in force: the
+firmware sends at its HOST baud, the client at the rate it set (a pty's line settings, or what
+a lock-step caller says with `World.set_client_baud`), ten bits a byte, so a SIP's bytes leave
+over their wire time and a command acts when its last byte has arrived, in lock-step (virtual
+time) as in real time. Bytes that arrive at a UART running at another rate than the sender's
+come out garbled, so baud hunting and HOSTBAUD are exercised for real. TCP links are not paced
+(MobileSim's behaviour) unless ``pace_tcp`` gives a baud.
 
-Disconnects: a TCP client that goes away without CLOSE leaves the firmware as it was, as when a
-serial cable is pulled from a real robot (SIPs keep being produced and are dropped; the watchdog
-stops the motion). The next client finds it open, and ARIA's "robot already open" path (CLOSE,
-then a new handshake) takes over. One client per robot at a time: a second TCP connection to a
-busy robot is closed at once, unless the current client has ended its session with CLOSE or
-has been silent for a watchdog period: then the newcomer replaces it (AriaCoda keeps its socket
-open after CLOSE and may come back on a new one).
+Faults (`p3dx.faults.Faults`, per robot) act in both directions in both modes: dropped bytes,
+flipped bits, latency, a severed link, a USB adapter's latency timer; and in the robot: a SIP
+pause, wheel slip, eq. (1)'s delta, odometry and velocity noise, a scaled theta.
 """
 
 from __future__ import annotations
 
-import contextlib
 import heapq
 import math
-import os
-import selectors
-import socket
-import termios
-import time
-import tty
 from collections import deque
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
+from p3dx.faults import Faults, WorldError, _number, _numbers
 from p3dx.firmware import BAUDS, Firmware, Wall
+from p3dx.pacing import Pipe, wire_time
 from p3dx.params import ParamsError, RobotParams, UnknownRobotError, builtin_params, load_params
 
 __all__ = [
     "DEFAULT_TCP_BASE",
     "Endpoint",
     "Faults",
+    "LoopTime",
     "Pipe",
     "RobotSpec",
     "Server",
@@ -60,125 +53,6 @@ __all__ = [
     "load_world",
     "serve",
 ]
-
-DEFAULT_TCP_BASE = 8101
-
-_SPEED_TO_BAUD = {getattr(termios, f"B{b}"): b for b in (*BAUDS, 1200, 2400, 4800, 230400)}
-_BAUD_TO_SPEED = {b: s for s, b in _SPEED_TO_BAUD.items()}
-
-
-class WorldError(ValueError):
-    """A bad world file or robot/fault value: says where and what was expected."""
-
-
-# ------------------------------------------------------------------------------------------
-# Faults
-
-
-def _number(value: object, where: str, lo: float | None = None, hi: float | None = None,
-            what: str = "a number") -> float:
-    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
-        raise WorldError(f"{where}: expected {what}, got {value!r}")
-    v = float(value)
-    if (lo is not None and v < lo) or (hi is not None and v > hi):
-        raise WorldError(f"{where}: expected {what}, got {value!r}")
-    return v
-
-
-def _numbers(value: object, n: int, where: str, what: str) -> tuple[float, ...]:
-    if not isinstance(value, list | tuple) or len(value) != n:
-        raise WorldError(f"{where}: expected {what}, got {value!r}")
-    return tuple(_number(v, f"{where}[{k}]") for k, v in enumerate(value))
-
-
-@dataclass(frozen=True)
-class Faults:
-    """Faults of one robot. Link faults act on both directions of its link.
-
-    ``drop_p``: probability that a byte is lost; ``flip_p``: that one of its bits flips;
-    ``latency_s``: delivery delay each way; ``sever_at_s`` / ``sever_for_s``: the link carries
-    nothing from that time on, for that long (None: for good). Robot faults: ``pause`` =
-    (start_s, duration_s) without SIPs; ``slip``: fraction of the wheel motion lost (the truth
-    moves less than the odometry says); ``delta``: constant (dx, dy, du, dw) of eq. (1);
-    ``odom_noise``: relative standard deviation of each wheel's measured distance;
-    ``velocity_noise_mps``: noise on the SIP wheel velocities; ``theta_scale``: a factor (or six)
-    on the robot's theta, for robustness tests. Times are from the world's start.
-    """
-
-    drop_p: float = 0.0
-    flip_p: float = 0.0
-    latency_s: float = 0.0
-    sever_at_s: float | None = None
-    sever_for_s: float | None = None
-    pause: tuple[float, float] | None = None
-    slip: float = 0.0
-    delta: tuple[float, float, float, float] | None = None
-    odom_noise: float = 0.0
-    velocity_noise_mps: float = 0.0
-    theta_scale: float | tuple[float, ...] = 1.0
-
-    def __post_init__(self) -> None:
-        # Validate whatever way the object was made (from YAML or in code).
-        checked = Faults._check(dict((f.name, getattr(self, f.name)) for f in fields(self)),
-                                "faults")
-        for k, v in checked.items():
-            object.__setattr__(self, k, v)
-
-    @property
-    def link_faults(self) -> bool:
-        return bool(self.drop_p or self.flip_p or self.latency_s or self.sever_at_s is not None)
-
-    @classmethod
-    def from_mapping(cls, data: Mapping[str, Any] | None, where: str = "faults") -> Faults:
-        if data is None:
-            return cls()
-        if not isinstance(data, Mapping):
-            raise WorldError(f"{where}: expected a mapping of fault settings, got {data!r}")
-        names = [f.name for f in fields(cls)]
-        for key in data:
-            if key not in names:
-                raise WorldError(f"{where}: unknown fault {key!r} (known: {', '.join(names)})")
-        return cls(**cls._check(dict(data), where))
-
-    @staticmethod
-    def _check(d: dict[str, Any], where: str) -> dict[str, Any]:
-        out: dict[str, Any] = {}
-        for key, value in d.items():
-            w = f"{where}.{key}"
-            if key in ("drop_p", "flip_p"):
-                out[key] = _number(value, w, 0.0, 1.0, "a probability in [0, 1]")
-            elif key in ("latency_s", "odom_noise", "velocity_noise_mps"):
-                out[key] = _number(value, w, 0.0, None, "a number >= 0")
-            elif key in ("sever_at_s", "sever_for_s"):
-                out[key] = None if value is None else _number(value, w, 0.0, None,
-                                                              "a time >= 0 (s) or null")
-            elif key == "slip":
-                out[key] = _number(value, w, 0.0, 0.99, "a fraction in [0, 0.99]")
-            elif key == "pause":
-                if value is None:
-                    out[key] = None
-                else:
-                    if isinstance(value, Mapping):
-                        value = [value.get("start_s"), value.get("duration_s")]
-                    start, dur = _numbers(value, 2, w, "[start_s, duration_s]")
-                    if start < 0 or dur < 0:
-                        raise WorldError(f"{w}: expected times >= 0, got {value!r}")
-                    out[key] = (start, dur)
-            elif key == "delta":
-                out[key] = None if value is None else _numbers(value, 4, w, "[dx, dy, du, dw]")
-            elif key == "theta_scale":
-                if isinstance(value, list | tuple):
-                    scale = _numbers(value, 6, w, "a factor or six factors")
-                    bad = [s for s in scale if s <= 0]
-                else:
-                    scale = _number(value, w, what="a factor > 0 or six factors")
-                    bad = [scale] if scale <= 0 else []
-                if bad:
-                    raise WorldError(f"{w}: expected factors > 0, got {value!r}")
-                out[key] = scale
-            else:
-                out[key] = value
-        return out
 
 
 # ------------------------------------------------------------------------------------------
@@ -355,85 +229,22 @@ def world_from_mapping(data: object, base_dir: Path = Path(".")) -> WorldSpec:
     return WorldSpec(robots, walls)  # type: ignore[arg-type]
 
 
+
 # ------------------------------------------------------------------------------------------
 # Links
 
 
-class Pipe:
-    """One direction of an emulated link: bytes go in at ``now`` and come out at ``now +
-    latency``, less what the faults take. ``garble`` marks bytes sent at the wrong baud."""
-
-    def __init__(self, faults: Faults | None = None, *, seed: int = 0) -> None:
-        self.faults = faults or Faults()
-        self._rng = np.random.default_rng(seed)
-        self._queue: deque[tuple[float, bytes]] = deque()
-        self.sent = 0
-        self.dropped = 0
-        self.flipped = 0
-        self.garbled = 0
-        self.severed = 0
-
-    def send(self, data: bytes, now: float, *, garble: bool = False) -> None:
-        if not data:
-            return
-        f = self.faults
-        self.sent += len(data)
-        if f.sever_at_s is not None and now >= f.sever_at_s and (
-            f.sever_for_s is None or now < f.sever_at_s + f.sever_for_s
-        ):
-            self.severed += len(data)
-            return
-        if garble:
-            data = self._garble(data)
-        if f.drop_p or f.flip_p:
-            arr = np.frombuffer(data, dtype=np.uint8).copy()
-            if f.flip_p:
-                hit = self._rng.random(arr.size) < f.flip_p
-                n = int(hit.sum())
-                if n:
-                    bits = (1 << self._rng.integers(0, 8, n)).astype(np.uint8)
-                    arr[hit] ^= bits
-                    self.flipped += n
-            if f.drop_p:
-                keep = self._rng.random(arr.size) >= f.drop_p
-                self.dropped += int(arr.size - keep.sum())
-                arr = arr[keep]
-            data = arr.tobytes()
-            if not data:
-                return
-        self._queue.append((now + f.latency_s, data))
-
-    def _garble(self, data: bytes) -> bytes:
-        # A UART at the wrong rate frames garbage: about a third of the bytes lost and the rest
-        # random. Random bytes make a valid frame about once in 2**32 tries.
-        n = len(data)
-        self.garbled += n
-        keep = int(self._rng.binomial(n, 2.0 / 3.0))
-        return self._rng.integers(0, 256, keep, dtype=np.uint8).tobytes()
-
-    def next_delivery(self) -> float:
-        return self._queue[0][0] if self._queue else math.inf
-
-    def pop_due(self, now: float) -> tuple[float, bytes] | None:
-        """The oldest chunk if it is due by ``now``."""
-        if self._queue and self._queue[0][0] <= now + 1e-9:
-            return self._queue.popleft()
-        return None
-
-    def receive(self, now: float) -> bytes:
-        """Everything due by ``now``."""
-        q = self._queue
-        if not q:
-            return b""
-        if len(q) == 1 and q[0][0] <= now + 1e-9:
-            return q.popleft()[1]
-        out = bytearray()
-        while q and q[0][0] <= now + 1e-9:
-            out += q.popleft()[1]
-        return bytes(out)
-
-
 BaudSource = int | Callable[[], int | None]
+
+
+class LoopTime(NamedTuple):
+    """One turn of a client's loop as the robot sees it: from the moment a SIP's first byte
+    went on the wire to the moment the last byte of the client's next write arrived, and the
+    physical floor of that (the SIP's and the write's wire time)."""
+
+    t: float  # when the SIP started
+    latency_s: float
+    floor_s: float
 
 
 class World:
@@ -442,6 +253,8 @@ class World:
     ``robots``: specs, a `WorldSpec` (its walls are used) or a count (`default_robots`).
     ``params`` replaces the built-in parameters of every spec that has none. ``max_step_s``:
     the longest plant integration step (the steps are cut at every input corner anyway).
+    ``pacing``: serial links run at the baud in force (False: bytes cross at once, as before
+    links had timing). ``pace_tcp``: TCP links run at this baud too (None: unpaced).
     """
 
     def __init__(
@@ -453,6 +266,8 @@ class World:
         seed: int = 0,
         max_step_s: float = 0.1,
         start_time: float = 0.0,
+        pacing: bool = True,
+        pace_tcp: int | None = None,
     ) -> None:
         if isinstance(robots, int):
             specs = default_robots(robots)
@@ -463,11 +278,16 @@ class World:
             specs = tuple(robots)
         if not specs:
             raise WorldError("robots: expected at least one robot")
+        if pace_tcp is not None and pace_tcp not in BAUDS:
+            raise WorldError(f"pace: expected one of {BAUDS}, got {pace_tcp!r}")
         self.specs: tuple[RobotSpec, ...] = specs
         self.walls: tuple[Wall, ...] = tuple(tuple(map(float, w)) for w in walls)  # type: ignore
+        self.pacing = pacing
+        self.pace_tcp = pace_tcp
         self.firmwares: list[Firmware] = []
         self._up: list[Pipe | None] = []
         self._down: list[Pipe | None] = []
+        self._seed = seed
         for i, spec in enumerate(specs):
             prm = spec.params or params or spec.robot_params()
             f = spec.faults
@@ -481,10 +301,11 @@ class World:
                 sip_pause=f.pause, seed=seed * 1000 + i, max_step_s=max_step_s,
                 start_time=start_time,
             ))
+            self._up.append(None)
+            self._down.append(None)
             # Pipes only where something can happen to the bytes; the rest take a fast path.
-            needs = f.link_faults or spec.link == "serial"
-            self._up.append(Pipe(f, seed=seed * 1000 + 2 * i + 1) if needs else None)
-            self._down.append(Pipe(f, seed=seed * 1000 + 2 * i + 2) if needs else None)
+            if f.link_faults or spec.link == "serial" or pace_tcp is not None:
+                self._ensure_pipes(i)
         n = len(specs)
         self._baud: list[BaudSource] = [s.default_baud for s in specs]
         self.baud_emulation = True
@@ -492,6 +313,10 @@ class World:
         self._heap: list[tuple[float, int]] = []
         self._now = start_time
         self._empty = [b""] * n
+        # The SIP each client has got and not yet answered: (wire start, bytes, baud).
+        self._unanswered: list[tuple[float, int, int | None] | None] = [None] * n
+        #: per robot, the latest turns of its client's loop (see `LoopTime`)
+        self.loop_times: list[deque[LoopTime]] = [deque(maxlen=100_000) for _ in range(n)]
         for i in range(n):
             self._schedule(i)
 
@@ -515,8 +340,8 @@ class World:
 
     def set_client_baud(self, i: int, baud: BaudSource) -> None:
         """The baud the client's side of robot ``i``'s serial link is set to (or a function
-        that reads it, e.g. from a pty). Bytes cross a serial link intact only when it equals
-        the firmware's HOST baud."""
+        that reads it, e.g. from a pty). Bytes cross a serial link intact only when both ends
+        run at the same rate; the client's bytes are paced at this rate."""
         self._baud[i] = baud
         self._ensure_pipes(i)
 
@@ -531,16 +356,29 @@ class World:
     def _ensure_pipes(self, i: int) -> None:
         if self._up[i] is None:
             f = self.specs[i].faults
-            self._up[i] = Pipe(f, seed=7919 * (i + 1))
-            self._down[i] = Pipe(f, seed=7927 * (i + 1))
+            to_client, to_robot = f.usb_latency_s
+            base = self._seed * 1000 + 2 * i
+            self._up[i] = Pipe(f, seed=base + 1, usb_latency_s=to_robot)
+            self._down[i] = Pipe(f, seed=base + 2, usb_latency_s=to_client)
 
-    def _garble(self, i: int) -> bool:
-        fw = self.firmwares[i]
-        if fw.link != "serial" or not self.baud_emulation:
-            return False
+    def client_baud(self, i: int) -> int | None:
         src = self._baud[i]
-        baud = src() if callable(src) else src
-        return baud is not None and baud != fw.host_baud
+        return src() if callable(src) else src
+
+    def _rates(self, i: int, up: bool) -> tuple[int | None, int | None]:
+        """(the sender's baud for the garble check, the rate to pace at) of a write now."""
+        fw = self.firmwares[i]
+        if fw.link != "serial":
+            return None, self.pace_tcp
+        baud = self.client_baud(i) if up else fw.host_baud
+        if baud is None:
+            baud = fw.host_baud
+        return baud, baud if self.pacing else None
+
+    def _intact(self, i: int, sent_at: int | None, receiver: int | None) -> bool:
+        if sent_at is None or receiver is None or not self.baud_emulation:
+            return True
+        return self.firmwares[i].link != "serial" or sent_at == receiver
 
     def feed(self, i: int, data: bytes, now: float) -> bytes:
         """Robot ``i`` receives ``data`` sent by its client at ``now``; returns the bytes that
@@ -552,11 +390,23 @@ class World:
         if up is None:
             out = fw.feed(data, now)
             self._schedule(i)
+            if self._unanswered[i] is not None:
+                self._answered(i, now, now, len(data), None)
             return out
-        up.send(data, now, garble=self._garble(i))
+        baud, pace = self._rates(i, up=True)
+        last = up.send(data, now, baud=baud, pace=pace)
+        if last is not None and self._unanswered[i] is not None:
+            self._answered(i, now, last, len(data), pace)
         out = self._run(i, now)
         self._schedule(i)
         return out
+
+    def _answered(self, i: int, now: float, last: float, n: int, pace: int | None) -> None:
+        start, sip_bytes, sip_pace = self._unanswered[i]  # type: ignore[misc]
+        self._unanswered[i] = None
+        floor = ((wire_time(sip_bytes, sip_pace) if sip_pace else 0.0)
+                 + (wire_time(n, pace) if pace else 0.0))
+        self.loop_times[i].append(LoopTime(start, last - start, floor))
 
     def advance(self, now: float) -> list[bytes]:
         """Per robot, the bytes due by ``now`` (SIPs and delayed bytes); b"" for most."""
@@ -583,7 +433,10 @@ class World:
         out = []
         for i in due:
             if self._up[i] is None:
+                t_sip = self.firmwares[i].next_deadline()
                 data = self.firmwares[i].advance(now)
+                if data:
+                    self._unanswered[i] = (t_sip, len(data), None)
             else:
                 data = self._run(i, now)
             self._schedule(i)
@@ -609,6 +462,17 @@ class World:
         (default: as each firmware last left it, as `true_poses`)."""
         return np.array([fw.true_state(now) for fw in self.firmwares])
 
+    def measured_states(self) -> np.ndarray:
+        """(N, 5): each robot's true offset-point state when the newest SIP its client has
+        received was measured. A SIP on the way (its wire time, a USB timer, a latency) reports
+        where the robot was when it was sent: errors then compare like with like. Safe to read
+        from another thread while a `Server` runs the world."""
+        out = []
+        for fw, down in zip(self.firmwares, self._down, strict=True):
+            got = down.delivered if down is not None else None
+            out.append(got[0][0] if got is not None else fw.true_state())
+        return np.array(out)
+
     def _run(self, i: int, now: float) -> bytes:
         """Deliver robot ``i``'s delayed input and produce its output in time order."""
         fw, up, down = self.firmwares[i], self._up[i], self._down[i]
@@ -619,16 +483,38 @@ class World:
             if min(t_up, t_fw) > now + 1e-9:
                 break
             if t_up <= t_fw:
-                chunk = up.pop_due(now)
-                assert chunk is not None
-                out = fw.feed(chunk[1], chunk[0])
-                t = chunk[0]
+                piece = up.pop_due(now)
+                assert piece is not None
+                data = piece.data
+                if not self._intact(i, piece.baud, fw.host_baud):
+                    data = up.garble(data)
+                out = fw.feed(data, piece.t)
+                t = piece.t
+                tag = None
             else:
                 out = fw.advance(t_fw)
                 t = t_fw
+                tag = fw.true_state()  # the plant when this SIP was measured
             if out:
-                down.send(out, t, garble=self._garble(i))
-        return down.receive(now)
+                baud, pace = self._rates(i, up=False)
+                down.send(out, t, baud=baud, pace=pace,
+                          tag=None if tag is None else (tag, len(out), pace))
+        return self._receive(i, now)
+
+    def _receive(self, i: int, now: float) -> bytes:
+        down = self._down[i]
+        assert down is not None
+        out = bytearray()
+        while (piece := down.pop_due(now)) is not None:
+            data = piece.data
+            if not self._intact(i, piece.baud, self.client_baud(i)):
+                data = down.garble(data)
+            out += data
+            if piece.tag is not None:
+                _, nbytes, pace = piece.tag
+                start = piece.wire_start if piece.wire_start is not None else piece.t
+                self._unanswered[i] = (start, nbytes, pace)
+        return bytes(out)
 
     def _schedule(self, i: int) -> None:
         fw = self.firmwares[i]
@@ -646,295 +532,4 @@ class World:
         return self._up[i], self._down[i]
 
 
-# ------------------------------------------------------------------------------------------
-# Real time
-
-
-@dataclass
-class Endpoint:
-    """Where robot ``index`` is served."""
-
-    index: int
-    name: str
-    tcp: tuple[str, int] | None = None
-    pty_link: str | None = None
-    pty_device: str | None = None
-
-    def describe(self) -> str:
-        parts = [f"robot {self.index} {self.name}:"]
-        if self.tcp:
-            parts.append(f"tcp {self.tcp[0]}:{self.tcp[1]}")
-        if self.pty_link:
-            parts.append(f"pty {self.pty_link} -> {self.pty_device}")
-        return " ".join(parts)
-
-
-class _Pty:
-    def __init__(self, link: str) -> None:
-        self.master, self.slave = os.openpty()
-        # Raw, 8N1, no echo, 9600 until the client sets its own rate.
-        tty.setraw(self.slave)
-        attrs = termios.tcgetattr(self.slave)
-        attrs[4] = attrs[5] = termios.B9600
-        termios.tcsetattr(self.slave, termios.TCSANOW, attrs)
-        os.set_blocking(self.master, False)
-        self.device = os.ttyname(self.slave)
-        self.link = link
-        p = Path(link)
-        if p.is_symlink():
-            p.unlink()
-        elif p.exists():
-            self.close_fds()
-            raise OSError(f"pty link {link}: a file of that name exists and is not a symlink")
-        try:
-            os.symlink(self.device, link)
-        except OSError:
-            self.close_fds()
-            raise
-
-    def baud(self) -> int | None:
-        try:
-            return _SPEED_TO_BAUD.get(termios.tcgetattr(self.master)[4])
-        except termios.error:
-            return None
-
-    def close_fds(self) -> None:
-        for fd in (self.master, self.slave):
-            with contextlib.suppress(OSError):
-                os.close(fd)
-
-    def close(self) -> None:
-        p = Path(self.link)
-        with contextlib.suppress(OSError):
-            if p.is_symlink() and os.readlink(p) == self.device:
-                p.unlink()
-        self.close_fds()
-
-
-class Server:
-    """Serve a `World` in real time on TCP ports and/or ptys, from one thread.
-
-    ``tcp_base``: port of the first robot (the others follow); 0 picks free ports; None: no
-    TCP. ``pty_prefix``: make a pty per robot with a symlink named ``prefix + index`` (or
-    ``prefix.format(i=index, name=name)`` if it has braces); None: no ptys. The world's clock
-    is ``clock() - start``. Use as a context manager, or call `close` (removes the links).
-    """
-
-    def __init__(
-        self,
-        world: World,
-        *,
-        tcp_base: int | None = DEFAULT_TCP_BASE,
-        pty_prefix: str | None = None,
-        host: str = "127.0.0.1",
-        clock: Callable[[], float] = time.monotonic,
-    ) -> None:
-        if tcp_base is None and pty_prefix is None:
-            raise ValueError("serve: give a TCP base port, a pty prefix or both")
-        self.world = world
-        self._clock = clock
-        self._start = clock()
-        self._sel = selectors.DefaultSelector()
-        self._listeners: list[socket.socket | None] = []
-        self._clients: list[socket.socket | None] = [None] * len(world)
-        self._last_rx = [0.0] * len(world)  # when each TCP client last sent something
-        self._ptys: list[_Pty | None] = []
-        self.endpoints: list[Endpoint] = []
-        self._wake_r, self._wake_w = os.pipe()
-        os.set_blocking(self._wake_r, False)
-        os.set_blocking(self._wake_w, False)
-        self._sel.register(self._wake_r, selectors.EVENT_READ, ("wake", -1))
-        self._stopping = False
-        self.dropped_out = 0  # bytes a transport would not take (client not reading)
-        try:
-            for i, fw in enumerate(world.firmwares):
-                ep = Endpoint(i, fw.name)
-                if tcp_base is not None:
-                    s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
-                    s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-                    try:
-                        s.bind((host, 0 if tcp_base == 0 else tcp_base + i))
-                    except OSError as exc:
-                        s.close()
-                        raise OSError(f"robot {i}: cannot listen on {host}:"
-                                      f"{tcp_base + i}: {exc.strerror or exc}") from None
-                    s.listen(4)
-                    s.setblocking(False)
-                    self._sel.register(s, selectors.EVENT_READ, ("listen", i))
-                    self._listeners.append(s)
-                    ep.tcp = (host, s.getsockname()[1])
-                else:
-                    self._listeners.append(None)
-                if pty_prefix is not None:
-                    name = (pty_prefix.format(i=i, name=fw.name) if "{" in pty_prefix
-                            else f"{pty_prefix}{i}")
-                    pty = _Pty(name)
-                    self._ptys.append(pty)
-                    self._sel.register(pty.master, selectors.EVENT_READ, ("pty", i))
-                    world.set_client_baud(i, pty.baud)
-                    ep.pty_link, ep.pty_device = pty.link, pty.device
-                else:
-                    self._ptys.append(None)
-                self.endpoints.append(ep)
-        except BaseException:
-            self.close()
-            raise
-
-    def now(self) -> float:
-        return self._clock() - self._start
-
-    def stop(self) -> None:
-        """Make `serve_forever` return (safe from other threads and signal handlers)."""
-        self._stopping = True
-        with contextlib.suppress(OSError):
-            os.write(self._wake_w, b"x")
-
-    def serve_forever(self) -> None:
-        world = self.world
-        while not self._stopping:
-            now = self.now()
-            timeout = min(max(world.next_deadline() - now, 0.0), 0.5)
-            for key, _ in self._sel.select(timeout):
-                kind, i = key.data
-                if kind == "wake":
-                    with contextlib.suppress(OSError):
-                        os.read(self._wake_r, 512)
-                elif kind == "listen":
-                    self._accept(i)
-                elif kind == "tcp":
-                    self._read_tcp(i)
-                elif kind == "pty":
-                    self._read_pty(i)
-            outs = world.advance(self.now())
-            for i, data in enumerate(outs):
-                if data:
-                    self._write(i, data)
-
-    def _accept(self, i: int) -> None:
-        listener = self._listeners[i]
-        assert listener is not None
-        try:
-            conn, _ = listener.accept()
-        except OSError:
-            return
-        if self._clients[i] is not None:
-            # One client per robot. The newcomer takes over if the current client has no
-            # session (it sent CLOSE: AriaCoda keeps its socket open after disconnecting and
-            # may reconnect on a new one) or has been silent for a watchdog period; otherwise
-            # it is turned away.
-            fw = self.world.firmwares[i]
-            idle = self.now() - self._last_rx[i] >= fw.params.watchdog_s
-            if fw.state == "open" and fw.link == "tcp" and not idle:
-                conn.close()
-                return
-            self._drop_client(i)
-        conn.setblocking(False)
-        conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-        self._clients[i] = conn
-        self._last_rx[i] = self.now()
-        self._sel.register(conn, selectors.EVENT_READ, ("tcp", i))
-
-    def _drop_client(self, i: int) -> None:
-        conn = self._clients[i]
-        if conn is not None:
-            with contextlib.suppress(Exception):
-                self._sel.unregister(conn)
-            conn.close()
-            self._clients[i] = None
-
-    def _read_tcp(self, i: int) -> None:
-        conn = self._clients[i]
-        if conn is None:
-            return
-        try:
-            data = conn.recv(65536)
-        except BlockingIOError:
-            return
-        except OSError:
-            data = b""
-        if not data:
-            self._drop_client(i)  # the firmware keeps its state, like a pulled cable
-            return
-        self._last_rx[i] = now = self.now()
-        self.world.set_link(i, "tcp")
-        out = self.world.feed(i, data, now)
-        if out:
-            self._write(i, out)
-
-    def _read_pty(self, i: int) -> None:
-        pty = self._ptys[i]
-        assert pty is not None
-        try:
-            data = os.read(pty.master, 65536)
-        except (BlockingIOError, InterruptedError):
-            return
-        except OSError:
-            return
-        if not data:
-            return
-        self.world.set_link(i, "serial")
-        out = self.world.feed(i, data, self.now())
-        if out:
-            self._write(i, out)
-
-    def _write(self, i: int, data: bytes) -> None:
-        # Output goes to the transport of the robot's current link; nothing waits for a slow
-        # reader (a serial line has no flow control here either): what does not fit is dropped.
-        if self.world.firmwares[i].link == "tcp":
-            conn = self._clients[i]
-            if conn is None:
-                return
-            try:
-                n = conn.send(data)
-            except BlockingIOError:
-                n = 0
-            except OSError:
-                self._drop_client(i)
-                return
-        else:
-            pty = self._ptys[i]
-            if pty is None:
-                return
-            try:
-                n = os.write(pty.master, data)
-            except BlockingIOError:
-                n = 0
-            except OSError:
-                return
-        self.dropped_out += len(data) - n
-
-    def close(self) -> None:
-        for i in range(len(self._clients)):
-            self._drop_client(i)
-        for s in self._listeners:
-            if s is not None:
-                with contextlib.suppress(Exception):
-                    self._sel.unregister(s)
-                s.close()
-        self._listeners = []
-        for pty in self._ptys:
-            if pty is not None:
-                with contextlib.suppress(Exception):
-                    self._sel.unregister(pty.master)
-                pty.close()
-        self._ptys = []
-        for fd in (self._wake_r, self._wake_w):
-            with contextlib.suppress(OSError):
-                os.close(fd)
-        self._wake_r = self._wake_w = -1
-        with contextlib.suppress(Exception):
-            self._sel.close()
-
-    def __enter__(self) -> Server:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
-
-
-def serve(world: World, tcp_base: int | None = DEFAULT_TCP_BASE, pty_prefix: str | None = None,
-          **kwargs: Any) -> None:
-    """Serve ``world`` until `Server.stop` or KeyboardInterrupt; links are removed on exit."""
-    with Server(world, tcp_base=tcp_base, pty_prefix=pty_prefix, **kwargs) as server:
-        with contextlib.suppress(KeyboardInterrupt):
-            server.serve_forever()
+from p3dx.server import DEFAULT_TCP_BASE, Endpoint, Server, serve  # noqa: E402  (uses World)

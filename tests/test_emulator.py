@@ -66,7 +66,10 @@ def test_aria_connects_over_serial_switches_baud_and_drives() -> None:
     aria.set_rot_vel(30)
     aria.run(3.0)
     assert aria.rotational_velocity == pytest.approx(30 / PRM.theta[5], abs=0.3)
-    assert aria.pose[2] == pytest.approx(math.degrees(world.true_poses()[0][2]), abs=0.5)
+    # The SIP's bytes took their wire time (13 ms at 38400): compare with the robot's heading
+    # when it was measured.
+    assert aria.pose[2] == pytest.approx(math.degrees(world.measured_states()[0][2]), abs=0.5)
+    assert aria.pose[2] != pytest.approx(math.degrees(world.true_poses()[0][2]), abs=0.2)
     aria.disconnect()
     assert world.robot(0).state == "wait" and world.robot(0).host_baud == 9600
     assert tr.baud == 9600
@@ -119,8 +122,11 @@ def test_a_client_at_the_wrong_baud_gets_nothing_until_it_finds_the_rate() -> No
     assert world.robot(0).state == "wait"
     up, down = world.pipes(0)
     assert up is not None and up.garbled > 0
-    p2os = P2osClient(LockstepTransport(world, serial=True, baud=9600), bauds=(9600, 19200))
+    # (the world's clock goes on from where the first client left it)
+    tr2 = LockstepTransport(world, serial=True, baud=9600, start=tr.t)
+    p2os = P2osClient(tr2, bauds=(9600, 19200))
     p2os.connect()
+    tr2.sleep(0.01)  # OPEN is on the wire: 9 bytes at 19200 take 4.7 ms
     assert p2os.baud_used == 19200 and world.robot(0).state == "open"
 
 
@@ -563,6 +569,11 @@ def test_the_project_driver_core_finds_the_baud_and_drives_in_lockstep() -> None
             core.set_velocity(0.3, math.radians(20), t)
     assert driving_since is not None and 2.0 < driving_since < 5.0
     assert core.baud == 38400 and world.robot(0).host_baud == 38400
+    _, down = world.pipes(0)
+    assert down is not None
+    while (t := down.next_delivery()) < math.inf:  # the last SIP is still on the wire
+        for data in world.advance(t):
+            core.feed(data, t)
     x, y, yaw = world.robot(0).odometry()
     assert core.state is not None
     assert core.state.pose == pytest.approx((x, y, yaw), abs=0.01)
