@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import math
 import time
-from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Protocol
@@ -87,12 +86,15 @@ class LockstepFleet:
     """Emulated robots through the full protocol on a virtual clock (see the module doc).
 
     ``faults``: per robot `p3dx.emulator.Faults` (theta scale, latency, noise, slip …), or one
-    for all. ``on_raw(robot, "rx"|"tx", t, bytes)`` sees every byte, for logs.
+    for all. ``on_raw(robot, "rx"|"tx", t, bytes)`` sees every byte, for logs. ``link``:
+    ``"serial"`` puts the robots on serial lines with their wire times (9600 baud, then the
+    driver's HOSTBAUD switch unless ``switch_to_baud`` is 0), ``"tcp"`` on unpaced links.
     """
 
     def __init__(self, mission: Mission, params: RobotParams | None = None, *,
                  faults: Faults | Sequence[Faults] | None = None, seed: int = 1,
-                 on_raw: RawSink | None = None) -> None:
+                 on_raw: RawSink | None = None, link: str = "tcp",
+                 switch_to_baud: int | None = None) -> None:
         base = params or builtin_params("p3dx-sh")
         self.names = [r.name for r in mission.robots]
         n = len(self.names)
@@ -102,22 +104,23 @@ class LockstepFleet:
         if len(per_robot) != n:
             raise ValueError(f"faults: {len(per_robot)} given for {n} robots")
         starts = [axle_start(r.start, base.a_m) for r in mission.robots]
-        self.world = World([RobotSpec(name=name, pose=pose, params=base, faults=f)
+        self.world = World([RobotSpec(name=name, pose=pose, params=base, faults=f, link=link)
                             for name, pose, f in zip(self.names, starts, per_robot, strict=True)],
                            seed=seed)
         # A given params file is the robots' description: the plant and the driver use it.
-        self.drivers = [DriverCore(params, link="tcp", initial_pose=pose) for pose in starts]
+        self.drivers = [DriverCore(params, link=link,  # type: ignore[arg-type]
+                                   switch_to_baud=switch_to_baud, initial_pose=pose)
+                        for pose in starts]
+        if link == "serial":
+            for i, drv in enumerate(self.drivers):
+                # The driver's port runs at the baud it asks for, from its next write on.
+                self.world.set_client_baud(i, lambda d=drv: d.baud)
         self.params = [base] * n
         self.limits: list[tuple[float, float]] = []
         self.accels: list[tuple[float, float]] = []
         self.now = 0.0
         self.on_raw = on_raw
         self._seen = [0] * n
-        # The truth when each robot's latest SIPs were measured (their bytes may still be on
-        # the way): (time, offset-point state), newest last.
-        self._sip_truth: list[deque[tuple[float, FloatArray]]] = [deque(maxlen=32)
-                                                                  for _ in range(n)]
-        self._uplink_s = [f.latency_s for f in per_robot]
 
     def _to_driver(self, i: int, data: bytes) -> None:
         if data:
@@ -146,12 +149,6 @@ class LockstepFleet:
             if t > end:
                 raise FleetError(f"lock-step: nothing happened for {limit_s} s of virtual time")
             self.now = max(self.now, t)
-            for i, fw in enumerate(self.world.firmwares):
-                t_sip = fw.next_deadline()
-                history = self._sip_truth[i]
-                # (the firmware takes what is due within a few ns of now as due now)
-                if t_sip <= self.now + 1e-6 and (not history or history[-1][0] != t_sip):
-                    history.append((t_sip, np.array(fw.true_state(t_sip))))
             for i, data in enumerate(self.world.advance(self.now)):
                 self._to_driver(i, data)
             for i in range(n):
@@ -192,17 +189,9 @@ class LockstepFleet:
             d.take_events()
         a = [p.a_m for p in self.params]
         measured = np.array([offset_state(s, ai) for s, ai in zip(states, a, strict=True)])  # type: ignore[arg-type]
-        return Cycle(self.now, measured, self._truth_at_measurement(), states)  # type: ignore[arg-type]
-
-    def _truth_at_measurement(self) -> FloatArray:
-        """Each robot's true state when the SIP just received was measured: a SIP delayed on
-        its way reports where the robot was, and errors compare like with like."""
-        out = []
-        for i, history in enumerate(self._sip_truth):
-            sent_by = self.now - self._uplink_s[i] + 1e-9
-            match = [x for t, x in history if t <= sent_by]
-            out.append(match[-1] if match else np.array(self.world.firmwares[i].true_state()))
-        return np.array(out)
+        # The truth when the SIPs just received were measured (they took their time on the
+        # way): errors compare like with like.
+        return Cycle(self.now, measured, self.world.measured_states(), states)  # type: ignore[arg-type]
 
     def command(self, uc: FloatArray, wc: FloatArray) -> None:
         for i, drv in enumerate(self.drivers):
@@ -234,13 +223,15 @@ class ThreadedFleet:
     """
 
     def __init__(self, mission: Mission, urls: Sequence[str], *, world: World | None = None,
-                 log: Any = None, params: RobotParams | None = None) -> None:
+                 log: Any = None, params: RobotParams | None = None,
+                 **driver_options: Any) -> None:
         self.mission = mission
         self.urls = list(urls)
         self.names = [r.name for r in mission.robots]
         self.world = world
         self.log = log
         self.given_params = params
+        self.driver_options = driver_options  # e.g. switch_to_baud=0: stay at 9600
         self.robots: list[Any] = []
         self.params: list[RobotParams] = []
         self.limits: list[tuple[float, float]] = []
@@ -255,7 +246,8 @@ class ThreadedFleet:
         try:
             for name, url, spec in zip(self.names, self.urls, self.mission.robots, strict=True):
                 self.robots.append(Robot.connect(url, params=self.given_params, log=self.log,
-                                                 name=name, initial_pose=axle_start(spec.start, a)))
+                                                 name=name, initial_pose=axle_start(spec.start, a),
+                                                 **self.driver_options))
         except BaseException:
             self.close()
             raise
@@ -293,9 +285,9 @@ class ThreadedFleet:
         self._seen = [s.seq for s in states]
         a = [p.a_m for p in self.params]
         measured = np.array([offset_state(s, ai) for s, ai in zip(states, a, strict=True)])
-        # The plant as the firmware last left it (no integration from this thread: the
-        # server thread owns the world): that is its state when it sent the SIP just read.
-        truth = self.world.true_states() if self.world is not None else None
+        # The plant when the SIPs just read were measured (recorded by the server thread as it
+        # sent them; no integration from this thread: that thread owns the world).
+        truth = self.world.measured_states() if self.world is not None else None
         return Cycle(time.monotonic(), measured, truth, states)
 
     def command(self, uc: FloatArray, wc: FloatArray) -> None:

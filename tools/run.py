@@ -4,6 +4,11 @@ With no mission, the paper's circle (fixtures/missions/sim-circle.yaml) with thr
 robots in lock-step. ``--realtime`` serves the emulated robots on pseudo-terminals and drives
 them through the threaded driver on the wall clock (the path a real robot takes);
 ``--robot NAME=URL`` drives real robots.
+
+Serial timing: the pseudo-terminals of ``--realtime`` carry the bytes at the baud in force
+(9600, then 38400 after the driver's HOSTBAUD; ``--no-hostbaud`` stays at 9600);
+``--serial`` models the same wire times in lock-step; ``--usb-latency-ms`` puts a USB serial
+adapter (an FTDI latency timer) between the driver and each emulated robot.
 """
 
 from __future__ import annotations
@@ -50,6 +55,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="emulated robots with theta off by 20%%, one sample of latency and "
                         "5 mm/s velocity noise")
     p.add_argument("--duration", type=float, metavar="S", help="stop after S seconds")
+    p.add_argument("--serial", action="store_true",
+                   help="lock-step over emulated serial lines with their wire times "
+                        "(implied by --no-hostbaud and --usb-latency-ms)")
+    p.add_argument("--no-hostbaud", action="store_true",
+                   help="serial links stay at 9600 baud (no HOSTBAUD switch to 38400)")
+    p.add_argument("--usb-latency-ms", type=float, metavar="MS",
+                   help="emulated robots behind a USB serial adapter with this latency timer "
+                        "(FTDI: 16 by default, 1 with low_latency), both directions")
     p.add_argument("--params", metavar="FILE",
                    help="robot parameters (YAML or ARIA .p), e.g. theta from p3dx calibrate; "
                         "emulated robots are built from them too")
@@ -95,6 +108,22 @@ def mission_faults(mission: Mission) -> list[Any]:
                    latency_s=e.latency_cycles * mission.t0_s / 2,
                    velocity_noise_mps=e.velocity_noise_mps, slip=e.slip)
             for i in range(mission.n_robots)]
+
+
+def with_usb_latency(faults: list[Any], args: argparse.Namespace) -> list[Any]:
+    ms = getattr(args, "usb_latency_ms", None)
+    if ms is None:
+        return faults
+    if not 0.0 <= ms <= 255.0:
+        raise ToolError(f"--usb-latency-ms: expected a timer period in [0, 255] ms, got {ms:g}")
+    return [dataclasses.replace(f, usb_latency_ms=ms) for f in faults]
+
+
+def serial_kind(args: argparse.Namespace) -> str:
+    """How the serial lines run, for the report line."""
+    baud = "9600 baud" if getattr(args, "no_hostbaud", False) else "38400 baud (HOSTBAUD)"
+    ms = getattr(args, "usb_latency_ms", None)
+    return baud + (f", USB adapter {ms:g} ms" if ms else "")
 
 
 def parse_robot_urls(mission: Mission, given: list[str]) -> list[str]:
@@ -167,15 +196,21 @@ def execute(mission: Mission, args: argparse.Namespace, progress: bool) -> tuple
     server = None
     thread = None
     tmp = None
+    no_hostbaud = bool(getattr(args, "no_hostbaud", False))
+    driver_options = {"switch_to_baud": 0} if no_hostbaud else {}
     try:
         if args.robot or any(r.url for r in mission.robots):
             if args.robust:
                 raise ToolError("--robust applies to emulated robots only")
+            if getattr(args, "usb_latency_ms", None) is not None:
+                raise ToolError("--usb-latency-ms applies to emulated robots only")
             fleet: Any = R.ThreadedFleet(mission, parse_robot_urls(mission, args.robot),
-                                         log=log.writer if log else None, params=params)
+                                         log=log.writer if log else None, params=params,
+                                         **driver_options)
             kind = "real robots"
         else:
             faults = robust_faults(mission) if args.robust else mission_faults(mission)
+            faults = with_usb_latency(faults, args)
             if args.realtime:
                 from p3dx.emulator import RobotSpec, Server, World
                 from p3dx.params import builtin_params
@@ -190,8 +225,14 @@ def execute(mission: Mission, args: argparse.Namespace, progress: bool) -> tuple
                 thread.start()
                 urls = [ep.pty_link for ep in server.endpoints]
                 fleet = R.ThreadedFleet(mission, urls, world=world,
-                                        log=log.writer if log else None, params=params)
-                kind = "emulated, real time over pseudo-terminals"
+                                        log=log.writer if log else None, params=params,
+                                        **driver_options)
+                kind = f"emulated, real time over pseudo-terminals at {serial_kind(args)}"
+            elif (getattr(args, "serial", False) or no_hostbaud
+                  or getattr(args, "usb_latency_ms", None) is not None):
+                fleet = R.LockstepFleet(mission, params, faults=faults, on_raw=on_raw,
+                                        link="serial", **driver_options)
+                kind = f"emulated, lock-step over serial lines at {serial_kind(args)}"
             else:
                 fleet = R.LockstepFleet(mission, params, faults=faults, on_raw=on_raw)
                 kind = "emulated, lock-step"
