@@ -25,6 +25,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "daemon": ("daemon", "on-robot daemon: driver, formation role, fleet bus and log"),
     "fleet": ("fleet", "start, stop or e-stop a mission on a fleet of daemons"),
     "plot": ("plot", "plot trajectories and errors of a logged run as PNG"),
+    "ros2": ("ros2", "serve a robot on a ROS 2 network as a driver node (DDS, no ROS install)"),
     "bench": ("bench", "measure codec, emulator, driver, control and fleet performance"),
 }
 

@@ -1,0 +1,354 @@
+"""The ROS 2 shell: robots on a ROS 2 network as driver nodes, without ROS (extra ``ros2``).
+
+ROS 2 speaks DDS; Cyclone DDS's Python binding is a real DDS participant. `Ros2Context` owns the
+participant (one per process, the domain from ``--domain`` or ``ROS_DOMAIN_ID``) and publishes the
+``ros_discovery_info`` that ``ros2 node list`` reads; `Node` names its DDS readers and writers
+as a ROS node's; `RobotNode` serves one `Robot` under a namespace. What each message holds is
+decided by the pure maps of `p3dx.ros2_map`; this module only moves samples.
+
+Wire facts followed here (from the RMW sources, see ``README.md`` "ROS 2"): ROS topic ``/r1/odom``
+is the DDS topic ``rt/r1/odom``; types are ``pkg::msg::dds_::Name_`` (`p3dx.ros2_msgs`), XCDR1;
+the participant's USER_DATA holds ``enclave=/;`` (both RMWs skip a participant without it when
+they build their graph); ``ros_discovery_info`` is reliable, transient-local, keep-last 1, and its
+GIDs are the DDS GUIDs, 24 bytes up to Humble and 16 from Iron on.
+
+Safety: a network command reaches the robot only through `p3dx.ros2_map.CommandGate` (clamped to
+the limits, NaN → stop, at most one command per 20 ms); when ``cmd_vel`` goes quiet the driver's
+command timeout (0.6 s) commands zero velocity. A node made with ``accept_commands=False`` (a
+mission drives the robot) subscribes to no command topic at all.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import os
+import threading
+import time
+from collections.abc import Callable, Mapping
+from typing import Any
+
+from cyclonedds.core import (
+    GuardCondition,
+    InstanceState,
+    Policy,
+    Qos,
+    ReadCondition,
+    SampleState,
+    ViewState,
+    WaitSet,
+)
+from cyclonedds.domain import DomainParticipant
+from cyclonedds.pub import DataWriter
+from cyclonedds.sub import DataReader
+from cyclonedds.topic import Topic
+from cyclonedds.util import duration
+
+from p3dx import ros2_map as M
+from p3dx import ros2_msgs as R
+from p3dx.driver import RobotState
+
+__all__ = ["DISTROS", "Node", "Ros2Context", "RobotNode", "domain_id", "qos"]
+
+log = logging.getLogger("p3dx.ros2")
+
+#: ROS 2 distribution → bytes of a GID in ``ros_discovery_info`` (rmw_dds_common's Gid.msg:
+#: ``char[24]`` up to Humble, ``char[16]`` from Iron on).
+DISTROS: dict[str, int] = {"foxy": 24, "galactic": 24, "humble": 24,
+                           "iron": 16, "jazzy": 16, "kilted": 16, "rolling": 16}
+DEFAULT_DISTRO = "jazzy"
+
+# ROS's own range for domain ids with the default port mapping (ports 7400 + 250 * id fit in
+# 16 bits up to 232).
+MAX_DOMAIN_ID = 232
+
+
+def domain_id(explicit: int | None, env: Mapping[str, str] = os.environ) -> int:
+    """``--domain`` if given, else ``ROS_DOMAIN_ID``, else 0 (ROS 2's rule). ValueError names
+    the variable or option that is wrong."""
+    if explicit is not None:
+        value, where = explicit, "--domain"
+    else:
+        text = env.get("ROS_DOMAIN_ID", "").strip()
+        if not text:
+            return 0
+        try:
+            value = int(text)
+        except ValueError:
+            raise ValueError(f"ROS_DOMAIN_ID: expected an integer, got {text!r}") from None
+        where = "ROS_DOMAIN_ID"
+    if not 0 <= value <= MAX_DOMAIN_ID:
+        raise ValueError(f"{where}: expected a domain id 0..{MAX_DOMAIN_ID}, got {value}")
+    return value
+
+
+def qos(*, reliable: bool = True, depth: int = 10, transient_local: bool = False) -> Qos:
+    """A ROS 2 QoS profile as DDS policies (keep-last ``depth``; XCDR1 data representation,
+    the one rmw_cyclonedds_cpp accepts). ROS's default is reliable, volatile, keep-last 10."""
+    return Qos(
+        Policy.Reliability.Reliable(duration(milliseconds=100)) if reliable
+        else Policy.Reliability.BestEffort,
+        Policy.Durability.TransientLocal if transient_local else Policy.Durability.Volatile,
+        Policy.History.KeepLast(depth),
+        Policy.DataRepresentation(use_cdrv0_representation=True),
+    )
+
+
+QOS_DEFAULT = qos()
+QOS_TF = qos(depth=100)  # tf2's dynamic broadcaster and listener
+QOS_TF_STATIC = qos(depth=1, transient_local=True)  # a late listener still gets it
+QOS_SENSOR_WRITER = qos(depth=5)  # reliable writers match both reliable and best-effort readers
+QOS_CMD_VEL = qos(reliable=False, depth=10)  # a best-effort reader matches every writer
+QOS_DISCOVERY = qos(depth=1, transient_local=True)
+
+
+class Ros2Context:
+    """One DDS participant: what ROS 2 calls a context, holding one or more nodes."""
+
+    def __init__(self, domain: int | None = None, distro: str = DEFAULT_DISTRO) -> None:
+        if distro not in DISTROS:
+            raise ValueError(f"--ros-distro: expected one of {', '.join(DISTROS)}, got {distro!r}")
+        self.domain = domain_id(domain)
+        self.distro = distro
+        self._gid_size = DISTROS[distro]
+        self.participant = DomainParticipant(self.domain,
+                                             qos=Qos(Policy.Userdata(b"enclave=/;")))
+        self._topics: dict[str, Topic] = {}
+        self._nodes: list[Node] = []
+        self._lock = threading.Lock()
+        info_type = (R.ParticipantEntitiesInfo24 if self._gid_size == 24
+                     else R.ParticipantEntitiesInfo16)
+        # Not under rt/: the RMWs' own topic (avoid_ros_namespace_conventions).
+        self._info_writer = DataWriter(
+            self.participant, Topic(self.participant, "ros_discovery_info", info_type),
+            qos=QOS_DISCOVERY)
+        self._closed = False
+
+    def topic(self, name: str, data_type: type) -> Topic:
+        with self._lock:
+            topic = self._topics.get(name)
+            if topic is None:
+                topic = self._topics[name] = Topic(self.participant, name, data_type)
+            return topic
+
+    def node(self, name: str, namespace: str = "") -> Node:
+        node = Node(self, name, M.check_namespace(namespace))
+        with self._lock:
+            self._nodes.append(node)
+        return node
+
+    def _gid(self, entity: Any) -> list[int]:
+        raw = entity.guid.bytes  # the 16-byte DDS GUID, as the RMWs copy it into a GID
+        return list(raw) + [0] * (self._gid_size - len(raw))
+
+    def announce(self) -> None:
+        """Publish this participant's nodes and their readers and writers."""
+        big = self._gid_size == 24
+        gid_t = R.Gid24 if big else R.Gid16
+        node_t = R.NodeEntitiesInfo24 if big else R.NodeEntitiesInfo16
+        info_t = R.ParticipantEntitiesInfo24 if big else R.ParticipantEntitiesInfo16
+        with self._lock:
+            nodes = [node_t(node_namespace="/" + n.namespace, node_name=n.name,
+                            reader_gid_seq=[gid_t(self._gid(r)) for r in n.readers],
+                            writer_gid_seq=[gid_t(self._gid(w)) for w in n.writers])
+                     for n in self._nodes if not n.closed]
+            sample = info_t(gid=gid_t(self._gid(self.participant)),
+                            node_entities_info_seq=nodes)
+            if not self._closed:
+                self._info_writer.write(sample)
+
+    def close(self) -> None:
+        """Delete the participant and everything in it (readers and writers go away, so ROS
+        tools see the node leave)."""
+        with self._lock:
+            if self._closed:
+                return
+            self._closed = True
+        for node in list(self._nodes):
+            node.closed = True
+        # Deleting the participant deletes its children.
+        self.participant.__del__()
+
+    def __enter__(self) -> Ros2Context:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+class Node:
+    """A ROS node's DDS readers and writers, named as ROS names them."""
+
+    def __init__(self, context: Ros2Context, name: str, namespace: str) -> None:
+        if not M._TOKEN.match(name):
+            raise ValueError(f"node name {name!r}: expected a ROS name token")
+        self.context = context
+        self.name = name
+        self.namespace = namespace
+        self.readers: list[DataReader] = []
+        self.writers: list[DataWriter] = []
+        self.closed = False
+
+    def publisher(self, topic: str, data_type: type, profile: Qos = QOS_DEFAULT) -> DataWriter:
+        ctx = self.context
+        w = DataWriter(ctx.participant, ctx.topic(M.dds_topic(self.namespace, topic), data_type),
+                       qos=profile)
+        self.writers.append(w)
+        return w
+
+    def subscription(self, topic: str, data_type: type,
+                     profile: Qos = QOS_DEFAULT) -> DataReader:
+        ctx = self.context
+        r = DataReader(ctx.participant, ctx.topic(M.dds_topic(self.namespace, topic), data_type),
+                       qos=profile)
+        self.readers.append(r)
+        return r
+
+
+def _take_all(reader: DataReader) -> list[Any]:
+    """Every valid sample waiting in ``reader`` (dispose/unregister notices are not data)."""
+    out: list[Any] = []
+    while True:
+        batch = reader.take(N=64)
+        out.extend(s for s in batch if isinstance(s, reader.topic.data_type))
+        if len(batch) < 64:
+            return out
+
+
+class RobotNode:
+    """One robot as a ROS 2 driver node ``/<namespace>/p3dx``.
+
+    Publishes on every SIP (stamped with the SIP's arrival on the wall clock): ``odom``, ``/tf``
+    (odom → base_link), ``sonar``, ``battery_state``, ``motors_state``, ``front_bumpers``,
+    ``rear_bumpers`` and ``stall``; ``/tf_static`` (base_link → sonar_i) once, transient-local.
+    With ``accept_commands``, subscribes ``cmd_vel`` (geometry_msgs/Twist), ``enable_motors``
+    and ``e_stop`` (std_msgs/Bool; topics, not services: see the README for why).
+
+    ``robot`` is a connected `p3dx.Robot` (or anything with its ``on_state``, ``limits``,
+    ``params``, ``set_velocity``, ``enable_motors``, ``disable_motors`` and ``e_stop``).
+    """
+
+    def __init__(self, context: Ros2Context, robot: Any, namespace: str, *,
+                 accept_commands: bool = True, node_name: str = "p3dx",
+                 min_command_interval_s: float = 0.02) -> None:
+        self.robot = robot
+        self.node = node = context.node(node_name, namespace)
+        self.frames = M.Frames.for_namespace(node.namespace)
+        self.gate = M.CommandGate(min_command_interval_s, accept=accept_commands)
+        # Robot times are monotonic; ROS stamps are wall-clock time.
+        self.wall_offset = time.time() - time.monotonic()
+        #: optional hooks for measurement: (state, t_written) after odom is written; and
+        #: (twist, t_taken, t_sent) after a velocity went to the robot
+        self.on_odom_published: Callable[[RobotState, float], None] | None = None
+        self.on_command_sent: Callable[[Any, float, float], None] | None = None
+        self.publish_errors = 0
+        self._odom = node.publisher("odom", R.Odometry)
+        self._tf = node.publisher("/tf", R.TFMessage, QOS_TF)
+        self._tf_static = node.publisher("/tf_static", R.TFMessage, QOS_TF_STATIC)
+        self._sonar = node.publisher("sonar", R.PointCloud2, QOS_SENSOR_WRITER)
+        self._battery = node.publisher("battery_state", R.BatteryState)
+        self._motors = node.publisher("motors_state", R.Bool)
+        self._front = node.publisher("front_bumpers", R.UInt8)
+        self._rear = node.publisher("rear_bumpers", R.UInt8)
+        self._stall = node.publisher("stall", R.Bool)
+        params = robot.params
+        self.max_range_m = params.sonar_max_range_m
+        self._tf_static.write(M.tf_message(M.sonar_transforms(params, self.frames, time.time())))
+
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        if accept_commands:
+            self._cmd_vel = node.subscription("cmd_vel", R.Twist, QOS_CMD_VEL)
+            self._enable = node.subscription("enable_motors", R.Bool)
+            self._estop = node.subscription("e_stop", R.Bool)
+            self._waitset = WaitSet(context.participant)
+            self._wake = GuardCondition(context.participant)
+            any_sample = SampleState.Any | ViewState.Any | InstanceState.Any
+            for reader in (self._cmd_vel, self._enable, self._estop):
+                self._waitset.attach(ReadCondition(reader, any_sample))
+            self._waitset.attach(self._wake)
+            self._thread = threading.Thread(target=self._commands, daemon=True,
+                                            name=f"p3dx-ros2-{node.namespace or 'root'}")
+            self._thread.start()
+        robot.on_state(self._on_state)
+        context.announce()
+
+    # -- SIP → topics (the driver's reader thread) -------------------------------------------
+
+    def _on_state(self, state: RobotState) -> None:
+        if self._stop.is_set():
+            return
+        t = state.t + self.wall_offset
+        frames = self.frames
+        try:
+            # Odometry first: it is what a controller on the other side waits for.
+            self._odom.write(M.odometry(state, frames, t))
+            if self.on_odom_published is not None:
+                self.on_odom_published(state, time.monotonic())
+            self._tf.write(M.tf_message([M.odom_transform(state, frames, t)]))
+            self._sonar.write(M.sonar_cloud(state, frames, t, self.max_range_m))
+            self._battery.write(M.battery_state(state, frames, t))
+            self._motors.write(R.Bool(state.motors_enabled))
+            self._front.write(R.UInt8(state.front_bumpers))
+            self._rear.write(R.UInt8(state.rear_bumpers))
+            self._stall.write(R.Bool(state.stalled))
+        except Exception:  # noqa: BLE001 - a DDS hiccup must not stop the driver thread
+            self.publish_errors += 1
+            log.exception("%s: publishing failed", self.node.namespace)
+
+    # -- network → robot (this node's command thread) ----------------------------------------
+
+    def _commands(self) -> None:
+        gate, robot = self.gate, self.robot
+        while not self._stop.is_set():
+            deadline = gate.next_deadline()
+            wait = 0.1 if deadline == math.inf else max(0.0, deadline - time.monotonic())
+            self._waitset.wait(duration(seconds=min(wait, 0.1)))
+            if self._stop.is_set():
+                return
+            try:
+                self._serve_commands(gate, robot)
+            except Exception:  # noqa: BLE001 - keep serving; the driver's timeout stops it
+                log.exception("%s: command handling failed", self.node.namespace)
+
+    def _serve_commands(self, gate: M.CommandGate, robot: Any) -> None:
+        for msg in _take_all(self._estop):
+            gate.set_estop(bool(msg.data))
+            if msg.data:
+                robot.e_stop()
+                log.warning("%s: e-stop from the network (latched until e_stop false)",
+                            self.node.namespace)
+        for msg in _take_all(self._enable):
+            if gate.estopped or not gate.accept:
+                gate.counters.refused += 1
+            elif msg.data:
+                robot.enable_motors()
+            else:
+                robot.disable_motors()
+        limits = robot.limits
+        for twist in _take_all(self._cmd_vel):
+            now = time.monotonic()
+            if limits is None:
+                gate.counters.refused += 1
+                continue
+            vel = gate.twist(twist.linear.x, twist.angular.z, limits, now)
+            if vel is not None:
+                self._send(vel, twist, now)
+        vel = gate.due(time.monotonic())
+        if vel is not None:
+            self._send(vel, None, time.monotonic())
+
+    def _send(self, vel: M.Velocity, twist: Any, t_taken: float) -> None:
+        self.robot.set_velocity(vel.v, vel.w)
+        if self.on_command_sent is not None:
+            self.on_command_sent(twist, t_taken, time.monotonic())
+
+    def close(self) -> None:
+        """Stop serving (the robot itself is closed by its owner)."""
+        self._stop.set()
+        remove = getattr(self.robot, "remove_listener", None)
+        if remove is not None:
+            remove(self._on_state)
+        if self._thread is not None:
+            self._wake.set(True)
+            self._thread.join(timeout=2.0)

@@ -1,0 +1,303 @@
+"""Pure maps between the driver's world and ROS 2 messages: no DDS entity, no clock, no I/O.
+
+``RobotState`` → ``nav_msgs/Odometry``, ``tf2_msgs/TFMessage``, ``sensor_msgs/PointCloud2``,
+``sensor_msgs/BatteryState``; robot parameters → the static transforms of the sonar ring; a
+``geometry_msgs/Twist`` → a velocity within the robot's limits (`twist_to_velocity`), and the
+`CommandGate` that decides when a received Twist becomes a driver command. ROS naming rules
+(`check_namespace`, `dds_topic`) live here too. The shell that owns the DDS participant is
+`p3dx.ros2`.
+
+Frames follow REP 105 per robot: ``<ns>/odom`` → ``<ns>/base_link`` (the axle centre, the driver's
+pose), and ``<ns>/sonar_<i>`` fixed on base_link at each transducer's pose from the params.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+import struct
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+from p3dx.driver import Limits, RobotState
+from p3dx.params import RobotParams
+from p3dx.ros2_msgs import (
+    POINTFIELD_FLOAT32,
+    POWER_SUPPLY_HEALTH_UNKNOWN,
+    POWER_SUPPLY_STATUS_UNKNOWN,
+    POWER_SUPPLY_TECHNOLOGY_UNKNOWN,
+    BatteryState,
+    Header,
+    Odometry,
+    Point,
+    PointCloud2,
+    PointField,
+    Pose,
+    PoseWithCovariance,
+    Quaternion,
+    TFMessage,
+    Time,
+    Transform,
+    TransformStamped,
+    Twist,
+    TwistWithCovariance,
+    Vector3,
+)
+
+# -- names ----------------------------------------------------------------------------------
+
+# A ROS name token: a letter or underscore first (ROS forbids a leading digit), then
+# letters, digits, underscores; tokens joined by single slashes.
+_TOKEN = re.compile(r"[A-Za-z_][A-Za-z0-9_]*\Z")
+
+
+def check_namespace(namespace: str) -> str:
+    """``'r1'``, ``'/r1'``, ``'lab/r1'`` → ``'r1'``, ``'lab/r1'`` (no slashes at the ends);
+    ``''`` or ``'/'`` → ``''`` (the root). Raises ValueError naming what is wrong."""
+    ns = namespace.strip("/")
+    if not ns:
+        return ""
+    for token in ns.split("/"):
+        if not _TOKEN.match(token):
+            raise ValueError(
+                f"namespace {namespace!r}: {token!r} is not a ROS name (letters, digits and "
+                f"underscores, not starting with a digit, separated by single '/')")
+    return ns
+
+
+def ros_name(namespace: str, name: str) -> str:
+    """The ROS name of topic ``name`` under ``namespace``: ``'/r1/odom'``; a name starting with
+    '/' is global (``'/tf'``)."""
+    if name.startswith("/"):
+        return name
+    return f"/{namespace}/{name}" if namespace else f"/{name}"
+
+
+def dds_topic(namespace: str, name: str) -> str:
+    """The DDS topic of a ROS topic: ``/r1/odom`` is ``rt/r1/odom`` (the RMWs' ``rt`` prefix)."""
+    return "rt" + ros_name(namespace, name)
+
+
+@dataclass(frozen=True, slots=True)
+class Frames:
+    """The tf frame names of one robot (REP 105, prefixed by the namespace like RosAria's)."""
+
+    odom: str
+    base_link: str
+    prefix: str
+
+    @classmethod
+    def for_namespace(cls, namespace: str) -> Frames:
+        prefix = f"{namespace}/" if namespace else ""
+        return cls(odom=f"{prefix}odom", base_link=f"{prefix}base_link", prefix=prefix)
+
+    def sonar(self, number: int) -> str:
+        return f"{self.prefix}sonar_{number}"
+
+
+# -- time and rotation ----------------------------------------------------------------------
+
+def stamp(t_s: float) -> Time:
+    """Seconds since the epoch → ``builtin_interfaces/Time`` (floor seconds, nanoseconds in
+    [0, 1e9)), so negative times keep ``nanosec`` positive as ROS requires."""
+    ns = round(t_s * 1e9)
+    sec, nanosec = divmod(ns, 1_000_000_000)
+    return Time(sec=int(sec), nanosec=int(nanosec))
+
+
+def time_s(t: Time) -> float:
+    return t.sec + t.nanosec * 1e-9
+
+
+def yaw_quaternion(yaw: float) -> Quaternion:
+    """A rotation by ``yaw`` about z as a unit quaternion with w >= 0."""
+    half = 0.5 * yaw
+    q = Quaternion(x=0.0, y=0.0, z=math.sin(half), w=math.cos(half))
+    if q.w < 0.0:
+        q = Quaternion(x=0.0, y=0.0, z=-q.z, w=-q.w)
+    return q
+
+
+def quaternion_yaw(q: Quaternion) -> float:
+    """The yaw of a rotation about z (inverse of `yaw_quaternion`, in (-pi, pi])."""
+    return 2.0 * math.atan2(q.z, q.w) if q.w >= 0 else 2.0 * math.atan2(-q.z, -q.w)
+
+
+# -- robot state → messages -----------------------------------------------------------------
+
+def odometry(state: RobotState, frames: Frames, t_s: float) -> Odometry:
+    """``nav_msgs/Odometry`` of a SIP: pose (axle centre) in ``odom``, twist in ``base_link``.
+
+    Covariance: not estimated, all zero (as RosAria): dead reckoning has no measured
+    uncertainty here; a consumer that needs one must supply its own model.
+    """
+    return Odometry(
+        header=Header(stamp=stamp(t_s), frame_id=frames.odom),
+        child_frame_id=frames.base_link,
+        pose=PoseWithCovariance(pose=Pose(position=Point(x=state.x, y=state.y, z=0.0),
+                                          orientation=yaw_quaternion(state.yaw))),
+        twist=TwistWithCovariance(twist=Twist(linear=Vector3(x=state.v),
+                                              angular=Vector3(z=state.w))),
+    )
+
+
+def odom_transform(state: RobotState, frames: Frames, t_s: float) -> TransformStamped:
+    """odom → base_link at the SIP's time (the pose of `odometry` as a transform)."""
+    return TransformStamped(
+        header=Header(stamp=stamp(t_s), frame_id=frames.odom),
+        child_frame_id=frames.base_link,
+        transform=Transform(translation=Vector3(x=state.x, y=state.y, z=0.0),
+                            rotation=yaw_quaternion(state.yaw)),
+    )
+
+
+def sonar_transforms(params: RobotParams, frames: Frames, t_s: float) -> list[TransformStamped]:
+    """base_link → ``sonar_<i>`` for every transducer of the params (x, y, heading; z = 0:
+    the params give no mounting height, so the ring is in the base_link plane)."""
+    header = Header(stamp=stamp(t_s), frame_id=frames.base_link)
+    return [
+        TransformStamped(header=header, child_frame_id=frames.sonar(i),
+                         transform=Transform(translation=Vector3(x=x, y=y, z=0.0),
+                                             rotation=yaw_quaternion(th)))
+        for i, (x, y, th) in enumerate(params.sonar_poses)
+    ]
+
+
+SONAR_FIELDS = [PointField(name=n, offset=4 * i, datatype=POINTFIELD_FLOAT32, count=1)
+                for i, n in enumerate("xyz")]
+_XYZ = struct.Struct("<fff")
+
+
+def sonar_points(state: RobotState, max_range_m: float) -> list[tuple[float, float, float]]:
+    """The echoes of this SIP as points in base_link: each transducer's position plus its range
+    along its heading. A reading at or past ``max_range_m`` is no echo and gives no point."""
+    out = []
+    for r in state.sonar:
+        if not (0.0 <= r.range_m < max_range_m):
+            continue
+        out.append((r.x_m + r.range_m * math.cos(r.th_rad),
+                    r.y_m + r.range_m * math.sin(r.th_rad), 0.0))
+    return out
+
+
+def sonar_cloud(state: RobotState, frames: Frames, t_s: float,
+                max_range_m: float) -> PointCloud2:
+    """``sensor_msgs/PointCloud2`` of `sonar_points`: one row, x y z float32, little-endian."""
+    points = sonar_points(state, max_range_m)
+    data = b"".join(_XYZ.pack(*p) for p in points)
+    return PointCloud2(
+        header=Header(stamp=stamp(t_s), frame_id=frames.base_link),
+        height=1, width=len(points), fields=list(SONAR_FIELDS), is_bigendian=False,
+        point_step=_XYZ.size, row_step=_XYZ.size * len(points), data=list(data),
+        is_dense=True,
+    )
+
+
+def battery_state(state: RobotState, frames: Frames, t_s: float) -> BatteryState:
+    """``sensor_msgs/BatteryState``: the SIP's voltage; what a Pioneer does not measure
+    (current, charge, capacity, temperature, percentage) is NaN as the .msg asks."""
+    nan = math.nan
+    return BatteryState(
+        header=Header(stamp=stamp(t_s), frame_id=frames.base_link),
+        voltage=state.battery_v, temperature=nan, current=nan, charge=nan, capacity=nan,
+        design_capacity=nan, percentage=nan,
+        power_supply_status=POWER_SUPPLY_STATUS_UNKNOWN,
+        power_supply_health=POWER_SUPPLY_HEALTH_UNKNOWN,
+        power_supply_technology=POWER_SUPPLY_TECHNOLOGY_UNKNOWN,
+        present=True,
+    )
+
+
+def tf_message(transforms: Sequence[TransformStamped]) -> TFMessage:
+    return TFMessage(transforms=list(transforms))
+
+
+# -- Twist → velocity -----------------------------------------------------------------------
+
+@dataclass(frozen=True, slots=True)
+class Velocity:
+    """A velocity for `Robot.set_velocity`: ``v`` m/s, ``w`` rad/s, within the limits."""
+
+    v: float
+    w: float
+    clamped: bool = False  # the Twist asked for more than the limits
+    rejected: bool = False  # the Twist was not finite: this is a stop
+
+
+def twist_to_velocity(linear_x: float, angular_z: float, limits: Limits) -> Velocity:
+    """A differential drive takes linear.x and angular.z; each is clamped to the working
+    maxima (``trans_vel_max_mps``, ``rot_vel_max_radps``). A NaN or infinite component means
+    a broken publisher: the answer is a stop, not the last good command."""
+    if not (math.isfinite(linear_x) and math.isfinite(angular_z)):
+        return Velocity(0.0, 0.0, rejected=True)
+    vmax, wmax = limits.trans_vel_max_mps, limits.rot_vel_max_radps
+    v = max(-vmax, min(vmax, linear_x))
+    w = max(-wmax, min(wmax, angular_z))
+    return Velocity(v, w, clamped=(v != linear_x or w != angular_z))
+
+
+@dataclass
+class GateCounters:
+    received: int = 0
+    rejected: int = 0  # not finite: turned into a stop
+    clamped: int = 0
+    coalesced: int = 0  # replaced by a newer Twist before it was sent
+    refused: int = 0  # while e-stopped or when commands are not accepted
+    sent: int = 0
+
+
+class CommandGate:
+    """Decides when a received Twist becomes a driver command (pure: times are given).
+
+    A flood must not flood the robot: commands go out at most every ``min_interval_s``; a
+    Twist that arrives sooner waits, and a newer one replaces it (the latest wins). Silence is
+    handled by the driver's command timeout (0.6 s: zero velocity), not here. While the
+    e-stop is latched, or when the gate does not ``accept`` network commands (a mission drives
+    the robot), every Twist is refused.
+    """
+
+    def __init__(self, min_interval_s: float = 0.02, accept: bool = True) -> None:
+        self.min_interval_s = min_interval_s
+        self.accept = accept
+        self.estopped = False
+        self.counters = GateCounters()
+        self._pending: Velocity | None = None
+        self._last_sent = -math.inf
+
+    def twist(self, linear_x: float, angular_z: float, limits: Limits,
+              now: float) -> Velocity | None:
+        """A Twist arrived at ``now``: the command to send now, or None (it waits, or is
+        refused)."""
+        c = self.counters
+        c.received += 1
+        if self.estopped or not self.accept:
+            c.refused += 1
+            return None
+        vel = twist_to_velocity(linear_x, angular_z, limits)
+        c.rejected += vel.rejected
+        c.clamped += vel.clamped
+        if self._pending is not None:
+            c.coalesced += 1
+        self._pending = vel
+        return self.due(now)
+
+    def due(self, now: float) -> Velocity | None:
+        """The waiting command if its time has come (call at `next_deadline`)."""
+        if self._pending is None or now < self._last_sent + self.min_interval_s:
+            return None
+        vel, self._pending = self._pending, None
+        self._last_sent = now
+        self.counters.sent += 1
+        return vel
+
+    def next_deadline(self) -> float:
+        """When a waiting command is due (inf when none waits)."""
+        if self._pending is None:
+            return math.inf
+        return self._last_sent + self.min_interval_s
+
+    def set_estop(self, on: bool) -> None:
+        """Latch (True) or release (False) the e-stop; latching drops a waiting command."""
+        self.estopped = on
+        if on:
+            self._pending = None

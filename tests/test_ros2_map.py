@@ -1,0 +1,236 @@
+"""The pure ROS 2 maps (`p3dx.ros2_map`, `p3dx.ros2_msgs`) without any DDS participant.
+
+Properties (hypothesis): stamps, yaw quaternions and Twist clamping over all floats, the
+command gate's spacing and latest-wins rule, sonar points against their transducers, and the
+XCDR1 codec of the message types round-tripping; plus the exact bytes of small messages as
+ROS 2's CDR lays them out (encapsulation CDR_LE, fields in .msg order, 8-byte alignment of
+float64 from the start of the payload).
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+
+import pytest
+from hypothesis import example, given
+from hypothesis import strategies as st
+
+from p3dx import ros2_map as M
+from p3dx import ros2_msgs as R
+from p3dx.driver import Limits, RobotState, SonarReading
+from p3dx.params import builtin_params
+
+PARAMS = builtin_params("p3dx-sh")
+LIMITS = Limits.from_params(PARAMS)
+FRAMES = M.Frames.for_namespace("r1")
+
+finite = st.floats(-1e6, 1e6, allow_nan=False)
+anything = st.floats(allow_nan=True, allow_infinity=True)
+
+
+def make_state(x: float = 0.0, y: float = 0.0, yaw: float = 0.0, v: float = 0.0,
+               w: float = 0.0, sonar: tuple[SonarReading, ...] = (),
+               battery_v: float = 12.5) -> RobotState:
+    return RobotState(
+        t=1.0, seq=1, x=x, y=y, yaw=yaw, v=v, w=w, left=v, right=v, battery_v=battery_v,
+        stall_left=False, stall_right=True, front_bumpers=0b101, rear_bumpers=0,
+        motors_enabled=True, estop=False, sonar_enabled=True, moving=v != 0.0, sonar=sonar,
+        sonar_ranges=(), flags=0, stall_bumpers=0, sip=None)  # type: ignore[arg-type]
+
+
+# -- names -----------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("given_ns, expected", [
+    ("r1", "r1"), ("/r1", "r1"), ("/lab/r_2/", "lab/r_2"), ("", ""), ("/", "")])
+def test_namespace_accepted(given_ns: str, expected: str) -> None:
+    assert M.check_namespace(given_ns) == expected
+
+
+@pytest.mark.parametrize("bad", ["1robot", "r 1", "r1//x", "r-1", "ns/2x"])
+def test_namespace_refused_with_reason(bad: str) -> None:
+    with pytest.raises(ValueError, match="not a ROS name"):
+        M.check_namespace(bad)
+
+
+def test_topic_names_follow_the_rmw_prefix() -> None:
+    assert M.dds_topic("r1", "odom") == "rt/r1/odom"
+    assert M.dds_topic("r1", "/tf") == "rt/tf"
+    assert M.dds_topic("", "cmd_vel") == "rt/cmd_vel"
+    assert FRAMES.odom == "r1/odom" and FRAMES.base_link == "r1/base_link"
+    assert M.Frames.for_namespace("").base_link == "base_link"
+
+
+# -- time and rotation -----------------------------------------------------------------------
+
+@given(st.floats(-2e9, 2e9, allow_nan=False))
+@example(-0.5)
+@example(1.9999999999)
+def test_stamp_is_a_valid_ros_time(t: float) -> None:
+    s = M.stamp(t)
+    assert 0 <= s.nanosec < 1_000_000_000
+    assert abs(M.time_s(s) - t) <= 1e-9 * max(1.0, abs(t)) + 1e-9
+
+
+@given(st.floats(-20.0, 20.0, allow_nan=False))
+def test_yaw_quaternion_is_unit_and_inverts(yaw: float) -> None:
+    q = M.yaw_quaternion(yaw)
+    assert q.x == 0.0 and q.y == 0.0 and q.w >= 0.0
+    assert math.isclose(q.z * q.z + q.w * q.w, 1.0, rel_tol=1e-12)
+    back = M.quaternion_yaw(q)
+    assert abs(math.remainder(back - yaw, 2 * math.pi)) < 1e-9
+
+
+# -- state → messages ------------------------------------------------------------------------
+
+@given(finite, finite, st.floats(-math.pi, math.pi), st.floats(-2, 2), st.floats(-5, 5),
+       st.floats(1e9, 2e9))
+def test_odometry_carries_the_state_in_rep105_frames(x: float, y: float, yaw: float, v: float,
+                                                     w: float, t: float) -> None:
+    msg = M.odometry(make_state(x, y, yaw, v, w), FRAMES, t)
+    assert (msg.header.frame_id, msg.child_frame_id) == ("r1/odom", "r1/base_link")
+    p = msg.pose.pose
+    assert (p.position.x, p.position.y, p.position.z) == (x, y, 0.0)
+    assert abs(math.remainder(M.quaternion_yaw(p.orientation) - yaw, 2 * math.pi)) < 1e-9
+    tw = msg.twist.twist
+    assert (tw.linear.x, tw.linear.y, tw.angular.z) == (v, 0.0, w)
+    assert len(msg.pose.covariance) == 36 and len(msg.twist.covariance) == 36
+    assert abs(M.time_s(msg.header.stamp) - t) < 1e-6
+    # The transform says the same as the odometry.
+    tf = M.odom_transform(make_state(x, y, yaw), FRAMES, t).transform
+    assert (tf.translation.x, tf.translation.y) == (x, y)
+    assert tf.rotation == p.orientation
+    # What goes on the wire comes back unchanged.
+    assert R.Odometry.deserialize(msg.serialize()) == msg
+
+
+readings = st.lists(st.tuples(st.integers(0, len(PARAMS.sonar_poses) - 1),
+                              st.floats(0.0, 6.0)), max_size=16)
+
+
+@given(readings)
+def test_sonar_points_lie_along_each_transducer(raw: list[tuple[int, float]]) -> None:
+    sonar = tuple(SonarReading(n, r, *PARAMS.sonar_poses[n]) for n, r in raw)
+    state = make_state(sonar=sonar)
+    max_r = PARAMS.sonar_max_range_m
+    cloud = M.sonar_cloud(state, FRAMES, 1.0, max_r)
+    echoes = [r for r in sonar if r.range_m < max_r]
+    assert cloud.width == len(echoes) and cloud.height == 1
+    assert cloud.header.frame_id == "r1/base_link"
+    assert [f.name for f in cloud.fields] == ["x", "y", "z"]
+    assert cloud.point_step == 12 and cloud.row_step == 12 * cloud.width
+    assert len(cloud.data) == cloud.row_step
+    points = [struct.unpack_from("<fff", bytes(cloud.data), 12 * i) for i in range(cloud.width)]
+    for r, (px, py, pz) in zip(echoes, points):
+        assert pz == 0.0
+        # at the reading's range from the transducer, along its heading (float32 precision)
+        assert math.hypot(px - r.x_m, py - r.y_m) == pytest.approx(r.range_m, abs=1e-5)
+        if r.range_m > 1e-3:
+            heading = math.atan2(py - r.y_m, px - r.x_m)
+            assert abs(math.remainder(heading - r.th_rad, 2 * math.pi)) < 1e-3
+    assert R.PointCloud2.deserialize(cloud.serialize()) == cloud
+
+
+def test_sonar_ring_transforms_come_from_the_params() -> None:
+    tfs = M.sonar_transforms(PARAMS, FRAMES, 5.0)
+    assert len(tfs) == len(PARAMS.sonar_poses) == 16
+    for i, (tf, (x, y, th)) in enumerate(zip(tfs, PARAMS.sonar_poses)):
+        assert tf.header.frame_id == "r1/base_link" and tf.child_frame_id == f"r1/sonar_{i}"
+        assert (tf.transform.translation.x, tf.transform.translation.y) == (x, y)
+        assert M.quaternion_yaw(tf.transform.rotation) == pytest.approx(th, abs=1e-12)
+
+
+def test_battery_state_reports_what_a_pioneer_measures() -> None:
+    msg = M.battery_state(make_state(battery_v=12.3), FRAMES, 1.0)
+    assert msg.voltage == 12.3 and msg.present
+    for unmeasured in (msg.current, msg.charge, msg.capacity, msg.percentage, msg.temperature):
+        assert math.isnan(unmeasured)
+    back = R.BatteryState.deserialize(msg.serialize())
+    assert back.voltage == pytest.approx(12.3, abs=1e-6)  # float32 on the wire
+
+
+# -- the wire layout of ROS 2 CDR ------------------------------------------------------------
+
+def test_header_bytes_are_ros_cdr_little_endian() -> None:
+    raw = R.Header(stamp=R.Time(sec=1, nanosec=2), frame_id="ab").serialize()
+    # encapsulation CDR_LE (XCDR1), int32 sec, uint32 nanosec, string: length with NUL, bytes
+    assert raw == bytes.fromhex("00010000") + struct.pack("<iiI", 1, 2, 3) + b"ab\x00"
+
+
+def test_twist_bytes_are_six_float64_in_msg_order() -> None:
+    raw = R.Twist(R.Vector3(1.0, 2.0, 3.0), R.Vector3(4.0, 5.0, 6.0)).serialize()
+    assert raw == bytes.fromhex("00010000") + struct.pack("<6d", 1, 2, 3, 4, 5, 6)
+
+
+def test_discovery_gid_layouts_differ_by_distribution() -> None:
+    jazzy = R.ParticipantEntitiesInfo16(gid=R.Gid16(list(range(16)))).serialize()
+    humble = R.ParticipantEntitiesInfo24(gid=R.Gid24(list(range(16)) + [0] * 8)).serialize()
+    # the GID, then an empty sequence of nodes
+    assert jazzy == bytes.fromhex("00010000") + bytes(range(16)) + struct.pack("<I", 0)
+    assert humble == bytes.fromhex("00010000") + bytes(range(16)) + bytes(8) + bytes(4)
+
+
+# -- Twist → velocity ------------------------------------------------------------------------
+
+@given(anything, anything)
+@example(math.nan, 0.0)
+@example(0.0, math.inf)
+@example(1e308, -1e308)
+def test_twist_never_exceeds_the_limits(vx: float, wz: float) -> None:
+    vel = M.twist_to_velocity(vx, wz, LIMITS)
+    assert abs(vel.v) <= LIMITS.trans_vel_max_mps and abs(vel.w) <= LIMITS.rot_vel_max_radps
+    if not (math.isfinite(vx) and math.isfinite(wz)):
+        assert (vel.v, vel.w, vel.rejected) == (0.0, 0.0, True)
+    elif abs(vx) <= LIMITS.trans_vel_max_mps and abs(wz) <= LIMITS.rot_vel_max_radps:
+        assert (vel.v, vel.w, vel.clamped) == (vx, wz, False)
+    else:
+        assert vel.clamped
+        assert math.copysign(1.0, vel.v) == math.copysign(1.0, vx) or vel.v == 0.0
+
+
+arrivals = st.lists(st.tuples(st.floats(0.0, 0.05), finite, finite), min_size=1, max_size=60)
+
+
+@given(arrivals)
+def test_gate_spaces_commands_and_the_latest_twist_wins(seq: list) -> None:
+    gate = M.CommandGate(min_interval_s=0.02)
+    now, sent_at, sent = 0.0, [], []
+    last = None
+    for dt, vx, wz in seq:
+        # anything due before this arrival goes out at its deadline
+        deadline = gate.next_deadline()
+        if deadline <= now + dt:
+            vel = gate.due(deadline)
+            if vel is not None:
+                sent_at.append(deadline)
+                sent.append(vel)
+        now += dt
+        last = M.twist_to_velocity(vx, wz, LIMITS)
+        vel = gate.twist(vx, wz, LIMITS, now)
+        if vel is not None:
+            sent_at.append(now)
+            sent.append(vel)
+    deadline = gate.next_deadline()
+    if deadline != math.inf:
+        vel = gate.due(deadline)
+        assert vel is not None
+        sent_at.append(deadline)
+        sent.append(vel)
+    assert all(b - a >= 0.02 - 1e-12 for a, b in zip(sent_at, sent_at[1:]))
+    assert sent[-1] == last  # nothing received is left behind: the newest reaches the robot
+    c = gate.counters
+    assert c.received == len(seq) and c.sent == len(sent)
+    assert c.sent + c.coalesced == c.received
+
+
+def test_gate_refuses_while_estopped_and_when_not_accepting() -> None:
+    gate = M.CommandGate()
+    assert gate.twist(0.2, 0.0, LIMITS, 0.0) == M.Velocity(0.2, 0.0)
+    gate.twist(0.3, 0.0, LIMITS, 0.001)  # waits for its slot
+    gate.set_estop(True)
+    assert gate.next_deadline() == math.inf  # the waiting command was dropped
+    assert gate.twist(0.3, 0.0, LIMITS, 1.0) is None
+    gate.set_estop(False)
+    assert gate.twist(0.3, 0.0, LIMITS, 2.0) == M.Velocity(0.3, 0.0)
+    mission = M.CommandGate(accept=False)
+    assert mission.twist(0.3, 0.0, LIMITS, 0.0) is None and mission.counters.refused == 1

@@ -1,0 +1,112 @@
+"""``p3dx ros2 URL``: serve one robot on a ROS 2 network as a standard driver node (extra ``ros2``).
+
+Connects with the driver, then serves ``/<ns>/odom``, ``/tf``, ``/tf_static``, ``/<ns>/sonar``,
+``/<ns>/battery_state``, ``/<ns>/motors_state``, ``/<ns>/front_bumpers``, ``/<ns>/rear_bumpers``,
+``/<ns>/stall`` and takes ``/<ns>/cmd_vel``, ``/<ns>/enable_motors`` and ``/<ns>/e_stop`` until
+Ctrl-C, SIGTERM or ``--duration``; then stops the robot, ENABLE 0, CLOSE. The motors stay off
+until ``--enable-motors`` or an ``enable_motors`` message says otherwise.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import signal
+import threading
+from typing import Any
+
+from p3dx.tools.cli import ToolError
+from p3dx.tools.extras import require
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("url", help="serial device, pty path, socket://HOST:PORT or hwgrep://…")
+    p.add_argument("--namespace", default="r1",
+                   help="ROS namespace of the robot's topics and frames (default r1)")
+    p.add_argument("--domain", type=int, default=None,
+                   help="DDS domain id (default: $ROS_DOMAIN_ID, else 0)")
+    p.add_argument("--ros-distro", default=None, metavar="NAME",
+                   help="layout of ros_discovery_info for `ros2 node list`: humble (and older) "
+                        "or iron, jazzy, kilted, rolling (default: $ROS_DISTRO, else jazzy)")
+    p.add_argument("--params", metavar="FILE",
+                   help="robot parameters (YAML or ARIA .p); default: by the SYNC2 subtype")
+    p.add_argument("--enable-motors", action="store_true",
+                   help="enable the motors at start (default: off until enable_motors true)")
+    p.add_argument("--duration", type=float, default=None, metavar="S",
+                   help="serve for S seconds, then stop (default: until Ctrl-C)")
+    p.add_argument("--timeout", type=float, default=12.0,
+                   help="seconds to wait for the robot's connection (default 12)")
+    p.add_argument("--json", action="store_true",
+                   help="print the ready line and the final counters as JSON")
+
+
+def _distro(value: str | None) -> str:
+    import os
+
+    from p3dx.ros2 import DEFAULT_DISTRO, DISTROS
+
+    if value is None:
+        env = os.environ.get("ROS_DISTRO", "").strip().lower()
+        return env if env in DISTROS else DEFAULT_DISTRO
+    name = value.strip().lower()
+    if name not in DISTROS:
+        raise ToolError(f"--ros-distro: expected one of {', '.join(DISTROS)}, got {value!r}")
+    return name
+
+
+def run(args: argparse.Namespace) -> int:
+    require("cyclonedds", "ros2")
+    from p3dx import ros2_map
+    from p3dx.link import Robot
+    from p3dx.params import ParamsError
+    from p3dx.ros2 import RobotNode, Ros2Context, domain_id
+
+    try:
+        namespace = ros2_map.check_namespace(args.namespace)
+        domain = domain_id(args.domain)
+    except ValueError as exc:
+        raise ToolError(str(exc)) from None
+    if args.duration is not None and not args.duration > 0:
+        raise ToolError(f"--duration: expected a positive number of seconds, got {args.duration}")
+    distro = _distro(args.ros_distro)
+    try:
+        robot = Robot.connect(args.url, params=args.params, timeout=args.timeout,
+                              name=namespace.replace("/", "_") or "robot")
+    except ParamsError as exc:
+        raise ToolError(str(exc)) from None
+    stop = threading.Event()
+    previous = signal.getsignal(signal.SIGINT)
+    try:
+        with Ros2Context(domain, distro) as context:
+            node = RobotNode(context, robot, namespace)
+            try:
+                if args.enable_motors:
+                    robot.enable_motors()
+                ready = {"ready": True, "namespace": "/" + namespace, "domain": domain,
+                         "ros_distro": distro, "node": f"/{namespace}/p3dx".replace("//", "/")}
+                print(json.dumps(ready) if args.json else
+                      f"p3dx ros2: {args.url} served as node {ready['node']} on DDS domain "
+                      f"{domain} ({distro}); topics {ros2_map.ros_name(namespace, 'odom')}, "
+                      f"/tf, {ros2_map.ros_name(namespace, 'cmd_vel')} …", flush=True)
+                signal.signal(signal.SIGINT, lambda *_: stop.set())
+                stop.wait(args.duration)
+            finally:
+                signal.signal(signal.SIGINT, previous)
+                node.close()
+            counters = _counters(node)
+    finally:
+        robot.close()
+    if args.json:
+        print(json.dumps(counters), flush=True)
+    else:
+        print("p3dx ros2: robot stopped, motors off; cmd_vel received {received}, sent "
+              "{sent}, clamped {clamped}, rejected {rejected}, refused {refused}".format(
+                  **counters), flush=True)
+    return 0
+
+
+def _counters(node: Any) -> dict[str, int]:
+    c = node.gate.counters
+    return {"received": c.received, "sent": c.sent, "clamped": c.clamped,
+            "rejected": c.rejected, "refused": c.refused, "coalesced": c.coalesced,
+            "publish_errors": node.publish_errors}
