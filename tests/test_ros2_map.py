@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 import struct
+from itertools import pairwise
 
 import pytest
 from hypothesis import example, given
@@ -121,7 +122,7 @@ def test_sonar_points_lie_along_each_transducer(raw: list[tuple[int, float]]) ->
     assert cloud.point_step == 12 and cloud.row_step == 12 * cloud.width
     assert len(cloud.data) == cloud.row_step
     points = [struct.unpack_from("<fff", bytes(cloud.data), 12 * i) for i in range(cloud.width)]
-    for r, (px, py, pz) in zip(echoes, points):
+    for r, (px, py, pz) in zip(echoes, points, strict=True):
         assert pz == 0.0
         # at the reading's range from the transducer, along its heading (float32 precision)
         assert math.hypot(px - r.x_m, py - r.y_m) == pytest.approx(r.range_m, abs=1e-5)
@@ -134,7 +135,7 @@ def test_sonar_points_lie_along_each_transducer(raw: list[tuple[int, float]]) ->
 def test_sonar_ring_transforms_come_from_the_params() -> None:
     tfs = M.sonar_transforms(PARAMS, FRAMES, 5.0)
     assert len(tfs) == len(PARAMS.sonar_poses) == 16
-    for i, (tf, (x, y, th)) in enumerate(zip(tfs, PARAMS.sonar_poses)):
+    for i, (tf, (x, y, th)) in enumerate(zip(tfs, PARAMS.sonar_poses, strict=True)):
         assert tf.header.frame_id == "r1/base_link" and tf.child_frame_id == f"r1/sonar_{i}"
         assert (tf.transform.translation.x, tf.transform.translation.y) == (x, y)
         assert M.quaternion_yaw(tf.transform.rotation) == pytest.approx(th, abs=1e-12)
@@ -216,7 +217,7 @@ def test_gate_spaces_commands_and_the_latest_twist_wins(seq: list) -> None:
         assert vel is not None
         sent_at.append(deadline)
         sent.append(vel)
-    assert all(b - a >= 0.02 - 1e-12 for a, b in zip(sent_at, sent_at[1:]))
+    assert all(b - a >= 0.02 - 1e-12 for a, b in pairwise(sent_at))
     assert sent[-1] == last  # nothing received is left behind: the newest reaches the robot
     c = gate.counters
     assert c.received == len(seq) and c.sent == len(sent)

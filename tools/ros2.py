@@ -69,40 +69,50 @@ def run(args: argparse.Namespace) -> int:
     if args.duration is not None and not args.duration > 0:
         raise ToolError(f"--duration: expected a positive number of seconds, got {args.duration}")
     distro = _distro(args.ros_distro)
-    try:
-        robot = Robot.connect(args.url, params=args.params, timeout=args.timeout,
-                              name=namespace.replace("/", "_") or "robot")
-    except ParamsError as exc:
-        raise ToolError(str(exc)) from None
     stop = threading.Event()
-    previous = signal.getsignal(signal.SIGINT)
+    received: list[int] = []
+
+    def on_signal(signum: int, frame: Any) -> None:
+        received.append(signum)
+        stop.set()
+
+    # SIGINT and SIGTERM end the serving loop; the robot is then stopped and closed in order.
+    previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
     try:
-        with Ros2Context(domain, distro) as context:
-            node = RobotNode(context, robot, namespace)
-            try:
-                if args.enable_motors:
-                    robot.enable_motors()
-                ready = {"ready": True, "namespace": "/" + namespace, "domain": domain,
-                         "ros_distro": distro, "node": f"/{namespace}/p3dx".replace("//", "/")}
-                print(json.dumps(ready) if args.json else
-                      f"p3dx ros2: {args.url} served as node {ready['node']} on DDS domain "
-                      f"{domain} ({distro}); topics {ros2_map.ros_name(namespace, 'odom')}, "
-                      f"/tf, {ros2_map.ros_name(namespace, 'cmd_vel')} …", flush=True)
-                signal.signal(signal.SIGINT, lambda *_: stop.set())
-                stop.wait(args.duration)
-            finally:
-                signal.signal(signal.SIGINT, previous)
-                node.close()
-            counters = _counters(node)
+        try:
+            robot = Robot.connect(args.url, params=args.params, timeout=args.timeout,
+                                  name=namespace.replace("/", "_") or "robot")
+        except ParamsError as exc:
+            raise ToolError(str(exc)) from None
+        try:
+            with Ros2Context(domain, distro) as context:
+                node = RobotNode(context, robot, namespace)
+                try:
+                    if args.enable_motors:
+                        robot.enable_motors()
+                    node_name = f"/{namespace}/p3dx" if namespace else "/p3dx"
+                    ready = {"ready": True, "namespace": "/" + namespace, "domain": domain,
+                             "ros_distro": distro, "node": node_name}
+                    print(json.dumps(ready) if args.json else
+                          f"p3dx ros2: {args.url} served as node {node_name} on DDS domain "
+                          f"{domain} ({distro}); topics {ros2_map.ros_name(namespace, 'odom')}, "
+                          f"/tf, {ros2_map.ros_name(namespace, 'cmd_vel')} …", flush=True)
+                    stop.wait(args.duration)
+                finally:
+                    node.close()
+                counters = _counters(node)
+        finally:
+            robot.close()
     finally:
-        robot.close()
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
     if args.json:
         print(json.dumps(counters), flush=True)
     else:
         print("p3dx ros2: robot stopped, motors off; cmd_vel received {received}, sent "
               "{sent}, clamped {clamped}, rejected {rejected}, refused {refused}".format(
                   **counters), flush=True)
-    return 0
+    return 128 + received[0] if received else 0
 
 
 def _counters(node: Any) -> dict[str, int]:

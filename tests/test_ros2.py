@@ -1,0 +1,599 @@
+"""`p3dx ros2` seen by an independent ROS-2-like peer, over real RTPS on loopback.
+
+The bridge runs as its own process (``python -m p3dx ros2 socket://…``) against an emulated
+robot served by a `Server` in this process (so the tests can look at the firmware: its true
+velocity, the commands it received). The peer is a Cyclone DDS participant of this process
+that knows nothing of the product: its types are written below from the ``.msg`` files of
+ros2/common_interfaces, ros2/geometry2, ros2/rcl_interfaces and ros2/rmw_dds_common (DDS type
+``pkg::msg::dds_::Name_``, the fields in order), its topics are ROS names under ``rt/``, its
+QoS are ROS 2's profiles (default: reliable, volatile, keep-last 10; sensor data: best effort,
+keep-last 5; tf_static: transient-local keep-last 1). DDS refuses to match readers and
+writers whose types differ, so every sample received proves the layout too.
+
+Loopback only: ``fixtures/ros2/loopback.xml`` (interface lo, no multicast, peer 127.0.0.1),
+DDS domain 42 (this project's tests use 40-49).
+"""
+
+import json
+import math
+import os
+import signal
+import struct
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from itertools import pairwise
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+cyclonedds = pytest.importorskip("cyclonedds", reason="the ros2 extra (cyclonedds)")
+
+from cyclonedds.builtin import (  # noqa: E402
+    BuiltinDataReader,
+    BuiltinTopicDcpsPublication,
+    BuiltinTopicDcpsSubscription,
+)
+from cyclonedds.core import Policy, Qos  # noqa: E402
+from cyclonedds.domain import DomainParticipant  # noqa: E402
+from cyclonedds.idl import IdlStruct  # noqa: E402
+from cyclonedds.idl.types import (  # noqa: E402
+    array,
+    bounded_str,
+    float32,
+    float64,
+    int32,
+    sequence,
+    uint8,
+    uint32,
+)
+from cyclonedds.pub import DataWriter  # noqa: E402
+from cyclonedds.sub import DataReader  # noqa: E402
+from cyclonedds.topic import Topic  # noqa: E402
+from cyclonedds.util import duration  # noqa: E402
+
+from p3dx.emulator import RobotSpec, Server, World  # noqa: E402
+from p3dx.firmware import beam_range  # noqa: E402
+from p3dx.params import builtin_params  # noqa: E402
+
+DOMAIN = 42
+LOOPBACK = Path(__file__).resolve().parent.parent / "fixtures" / "ros2" / "loopback.xml"
+WALL_X_M = 4.0  # a wall across the robot's path, seen by the front sonars
+PARAMS = builtin_params("p3dx-sh")
+
+# ---------------------------------------------------------------------------------------------
+# The peer's types, from the .msg files (no `from __future__ import annotations` here:
+# Cyclone resolves these annotations at run time)
+
+
+@dataclass
+class Time(IdlStruct, typename="builtin_interfaces::msg::dds_::Time_"):
+    sec: int32 = 0
+    nanosec: uint32 = 0
+
+
+@dataclass
+class Header(IdlStruct, typename="std_msgs::msg::dds_::Header_"):
+    stamp: Time = field(default_factory=Time)
+    frame_id: str = ""
+
+
+@dataclass
+class Bool(IdlStruct, typename="std_msgs::msg::dds_::Bool_"):
+    data: bool = False
+
+
+@dataclass
+class UInt8(IdlStruct, typename="std_msgs::msg::dds_::UInt8_"):
+    data: uint8 = 0
+
+
+@dataclass
+class Vector3(IdlStruct, typename="geometry_msgs::msg::dds_::Vector3_"):
+    x: float64 = 0.0
+    y: float64 = 0.0
+    z: float64 = 0.0
+
+
+@dataclass
+class Point(IdlStruct, typename="geometry_msgs::msg::dds_::Point_"):
+    x: float64 = 0.0
+    y: float64 = 0.0
+    z: float64 = 0.0
+
+
+@dataclass
+class Quaternion(IdlStruct, typename="geometry_msgs::msg::dds_::Quaternion_"):
+    x: float64 = 0.0
+    y: float64 = 0.0
+    z: float64 = 0.0
+    w: float64 = 1.0
+
+
+@dataclass
+class Pose(IdlStruct, typename="geometry_msgs::msg::dds_::Pose_"):
+    position: Point = field(default_factory=Point)
+    orientation: Quaternion = field(default_factory=Quaternion)
+
+
+@dataclass
+class PoseWithCovariance(IdlStruct, typename="geometry_msgs::msg::dds_::PoseWithCovariance_"):
+    pose: Pose = field(default_factory=Pose)
+    covariance: array[float64, 36] = field(default_factory=lambda: [0.0] * 36)
+
+
+@dataclass
+class Twist(IdlStruct, typename="geometry_msgs::msg::dds_::Twist_"):
+    linear: Vector3 = field(default_factory=Vector3)
+    angular: Vector3 = field(default_factory=Vector3)
+
+
+@dataclass
+class TwistWithCovariance(IdlStruct, typename="geometry_msgs::msg::dds_::TwistWithCovariance_"):
+    twist: Twist = field(default_factory=Twist)
+    covariance: array[float64, 36] = field(default_factory=lambda: [0.0] * 36)
+
+
+@dataclass
+class Odometry(IdlStruct, typename="nav_msgs::msg::dds_::Odometry_"):
+    header: Header = field(default_factory=Header)
+    child_frame_id: str = ""
+    pose: PoseWithCovariance = field(default_factory=PoseWithCovariance)
+    twist: TwistWithCovariance = field(default_factory=TwistWithCovariance)
+
+
+@dataclass
+class Transform(IdlStruct, typename="geometry_msgs::msg::dds_::Transform_"):
+    translation: Vector3 = field(default_factory=Vector3)
+    rotation: Quaternion = field(default_factory=Quaternion)
+
+
+@dataclass
+class TransformStamped(IdlStruct, typename="geometry_msgs::msg::dds_::TransformStamped_"):
+    header: Header = field(default_factory=Header)
+    child_frame_id: str = ""
+    transform: Transform = field(default_factory=Transform)
+
+
+@dataclass
+class TFMessage(IdlStruct, typename="tf2_msgs::msg::dds_::TFMessage_"):
+    transforms: sequence[TransformStamped] = field(default_factory=list)
+
+
+@dataclass
+class PointField(IdlStruct, typename="sensor_msgs::msg::dds_::PointField_"):
+    name: str = ""
+    offset: uint32 = 0
+    datatype: uint8 = 0
+    count: uint32 = 0
+
+
+@dataclass
+class PointCloud2(IdlStruct, typename="sensor_msgs::msg::dds_::PointCloud2_"):
+    header: Header = field(default_factory=Header)
+    height: uint32 = 0
+    width: uint32 = 0
+    fields: sequence[PointField] = field(default_factory=list)
+    is_bigendian: bool = False
+    point_step: uint32 = 0
+    row_step: uint32 = 0
+    data: sequence[uint8] = field(default_factory=list)
+    is_dense: bool = False
+
+
+@dataclass
+class BatteryState(IdlStruct, typename="sensor_msgs::msg::dds_::BatteryState_"):
+    header: Header = field(default_factory=Header)
+    voltage: float32 = 0.0
+    temperature: float32 = 0.0
+    current: float32 = 0.0
+    charge: float32 = 0.0
+    capacity: float32 = 0.0
+    design_capacity: float32 = 0.0
+    percentage: float32 = 0.0
+    power_supply_status: uint8 = 0
+    power_supply_health: uint8 = 0
+    power_supply_technology: uint8 = 0
+    present: bool = False
+    cell_voltage: sequence[float32] = field(default_factory=list)
+    cell_temperature: sequence[float32] = field(default_factory=list)
+    location: str = ""
+    serial_number: str = ""
+
+
+@dataclass
+class Gid(IdlStruct, typename="rmw_dds_common::msg::dds_::Gid_"):  # Iron and later
+    data: array[uint8, 16] = field(default_factory=lambda: [0] * 16)
+
+
+@dataclass
+class NodeEntitiesInfo(IdlStruct, typename="rmw_dds_common::msg::dds_::NodeEntitiesInfo_"):
+    node_namespace: bounded_str[256] = ""
+    node_name: bounded_str[256] = ""
+    reader_gid_seq: sequence[Gid] = field(default_factory=list)
+    writer_gid_seq: sequence[Gid] = field(default_factory=list)
+
+
+@dataclass
+class ParticipantEntitiesInfo(IdlStruct,
+                              typename="rmw_dds_common::msg::dds_::ParticipantEntitiesInfo_"):
+    gid: Gid = field(default_factory=Gid)
+    node_entities_info_seq: sequence[NodeEntitiesInfo] = field(default_factory=list)
+
+
+# ROS 2's QoS profiles (rmw_qos_profile_default, _sensor_data; tf2's static profile)
+def ros_qos(reliable: bool = True, depth: int = 10, transient_local: bool = False) -> Qos:
+    return Qos(
+        Policy.Reliability.Reliable(duration(milliseconds=100)) if reliable
+        else Policy.Reliability.BestEffort,
+        Policy.Durability.TransientLocal if transient_local else Policy.Durability.Volatile,
+        Policy.History.KeepLast(depth),
+        Policy.DataRepresentation(use_cdrv0_representation=True),
+    )
+
+
+DEFAULT = ros_qos()
+SENSOR = ros_qos(reliable=False, depth=5)
+TF_STATIC = ros_qos(depth=1, transient_local=True)
+
+# ---------------------------------------------------------------------------------------------
+# The set-up: emulator in a thread, bridge in a child process, the peer here
+
+
+class Bench:
+    def __init__(self) -> None:
+        self.world = World([RobotSpec(name="r1", battery_v=13.0)],
+                           walls=[(WALL_X_M, -3.0, WALL_X_M, 3.0)])
+        self.server = Server(self.world, tcp_base=0)
+        self.port = self.server.endpoints[0].tcp[1]
+        self.thread = threading.Thread(target=self.server.serve_forever, daemon=True)
+        self.thread.start()
+        self.fw = self.world.firmwares[0]
+        env = dict(os.environ, CYCLONEDDS_URI=LOOPBACK.as_uri())
+        env.pop("ROS_DOMAIN_ID", None)
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "p3dx", "ros2", f"socket://127.0.0.1:{self.port}",
+             "--namespace", "r1", "--domain", str(DOMAIN), "--json"],
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+        assert self.proc.stdout is not None
+        line = self.proc.stdout.readline()
+        if not line:
+            raise RuntimeError(f"p3dx ros2 did not start: {self.proc.stderr.read()}")
+        self.ready = json.loads(line)
+        self.dp = DomainParticipant(DOMAIN)
+        self._topics: dict[str, Topic] = {}
+
+    def topic(self, name: str, data_type: type) -> Topic:
+        if name not in self._topics:
+            self._topics[name] = Topic(self.dp, name, data_type)
+        return self._topics[name]
+
+    def reader(self, name: str, data_type: type, qos: Qos = DEFAULT) -> DataReader:
+        return DataReader(self.dp, self.topic(name, data_type), qos=qos)
+
+    def writer(self, name: str, data_type: type, qos: Qos = DEFAULT) -> DataWriter:
+        return DataWriter(self.dp, self.topic(name, data_type), qos=qos)
+
+    def true_speed(self) -> tuple[float, float]:
+        _, _, _, u, w = self.fw.true_state()
+        return u, w
+
+    def close(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.kill()
+            self.proc.wait(5)
+        self.server.stop()
+        self.thread.join(5)
+        self.server.close()
+
+
+@pytest.fixture(scope="module")
+def bench() -> Iterator[Bench]:
+    os.environ["CYCLONEDDS_URI"] = LOOPBACK.as_uri()  # before this process's first participant
+    b = Bench()
+    try:
+        yield b
+    finally:
+        b.close()
+
+
+def wait_for(what: Callable[[], Any], timeout: float, step: float = 0.01) -> Any:
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        got = what()
+        if got:
+            return got
+        time.sleep(step)
+    return what()
+
+
+def take_until(reader: DataReader, n: int, timeout: float) -> list[Any]:
+    out: list[Any] = []
+    end = time.monotonic() + timeout
+    kind = reader.topic.data_type
+    while len(out) < n and time.monotonic() < end:
+        out += [s for s in reader.take(N=32) if isinstance(s, kind)]
+        time.sleep(0.01)
+    return out
+
+
+def yaw_of(q: Quaternion) -> float:
+    return math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
+
+
+class Publisher:
+    """cmd_vel at a fixed rate from a thread, as teleop_twist_keyboard would (reliable)."""
+
+    def __init__(self, bench: Bench, make: Callable[[int], Twist], rate_hz: float) -> None:
+        self.writer = bench.writer("rt/r1/cmd_vel", Twist)
+        self.make, self.period = make, 1.0 / rate_hz
+        self.stop = threading.Event()
+        self.count = 0
+        self.last_write = 0.0
+        self.thread = threading.Thread(target=self._run, daemon=True)
+
+    def _run(self) -> None:
+        nxt = time.monotonic()
+        while not self.stop.is_set():
+            self.writer.write(self.make(self.count))
+            self.last_write = time.monotonic()
+            self.count += 1
+            nxt += self.period
+            time.sleep(max(0.0, nxt - time.monotonic()))
+
+    def __enter__(self) -> "Publisher":
+        self.thread.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop.set()
+        self.thread.join(2)
+
+
+def enable_motors(bench: Bench) -> None:
+    w = bench.writer("rt/r1/enable_motors", Bool)
+    for _ in range(20):  # a new writer needs a moment to be matched: repeat until it works
+        w.write(Bool(True))
+        if wait_for(lambda: bench.fw.motors_enabled, 0.2):
+            return
+    raise AssertionError("enable_motors true did not enable the motors")
+
+
+# ---------------------------------------------------------------------------------------------
+
+PUBLISHED = {  # ROS topic -> (DDS type, durability), as a ROS 2 driver node offers them
+    "rt/r1/odom": ("nav_msgs::msg::dds_::Odometry_", "Volatile"),
+    "rt/tf": ("tf2_msgs::msg::dds_::TFMessage_", "Volatile"),
+    "rt/tf_static": ("tf2_msgs::msg::dds_::TFMessage_", "TransientLocal"),
+    "rt/r1/sonar": ("sensor_msgs::msg::dds_::PointCloud2_", "Volatile"),
+    "rt/r1/battery_state": ("sensor_msgs::msg::dds_::BatteryState_", "Volatile"),
+    "rt/r1/motors_state": ("std_msgs::msg::dds_::Bool_", "Volatile"),
+    "rt/r1/front_bumpers": ("std_msgs::msg::dds_::UInt8_", "Volatile"),
+    "rt/r1/rear_bumpers": ("std_msgs::msg::dds_::UInt8_", "Volatile"),
+    "rt/r1/stall": ("std_msgs::msg::dds_::Bool_", "Volatile"),
+    "ros_discovery_info": ("rmw_dds_common::msg::dds_::ParticipantEntitiesInfo_",
+                           "TransientLocal"),
+}
+SUBSCRIBED = {
+    "rt/r1/cmd_vel": "geometry_msgs::msg::dds_::Twist_",
+    "rt/r1/enable_motors": "std_msgs::msg::dds_::Bool_",
+    "rt/r1/e_stop": "std_msgs::msg::dds_::Bool_",
+}
+
+
+def endpoints(bench: Bench, builtin: Any, names: set[str]) -> dict[str, Any]:
+    reader = BuiltinDataReader(bench.dp, builtin)
+    me = bench.dp.guid
+    found: dict[str, Any] = {}
+
+    def more() -> bool:
+        for s in reader.take(N=256):
+            if getattr(s, "participant_key", me) != me and s.topic_name in names:
+                found[s.topic_name] = s
+        return set(found) == names
+
+    wait_for(more, 5.0, 0.05)
+    return found
+
+
+def test_every_topic_has_its_ros_name_type_and_a_qos_ros_readers_match(bench: Bench) -> None:
+    pubs = endpoints(bench, BuiltinTopicDcpsPublication, set(PUBLISHED))
+    assert set(pubs) == set(PUBLISHED)
+    for name, (type_name, durability) in PUBLISHED.items():
+        ep = pubs[name]
+        assert ep.type_name == type_name, name
+        # reliable writers: they match ROS's reliable default readers and best-effort ones
+        assert isinstance(ep.qos[Policy.Reliability], Policy.Reliability.Reliable), name
+        assert ep.qos[Policy.Durability] == getattr(Policy.Durability, durability), name
+        rep = ep.qos[Policy.DataRepresentation]
+        assert rep is None or (rep.use_cdrv0_representation
+                               and not rep.use_xcdrv2_representation), name
+    subs = endpoints(bench, BuiltinTopicDcpsSubscription, set(SUBSCRIBED))
+    assert {n: s.type_name for n, s in subs.items()} == SUBSCRIBED
+    # cmd_vel: best effort, so a best-effort joystick publisher matches as well as teleop's
+    assert subs["rt/r1/cmd_vel"].qos[Policy.Reliability] == Policy.Reliability.BestEffort
+    assert isinstance(subs["rt/r1/e_stop"].qos[Policy.Reliability], Policy.Reliability.Reliable)
+    assert bench.ready == {"ready": True, "namespace": "/r1", "domain": DOMAIN,
+                           "ros_distro": "jazzy", "node": "/r1/p3dx"}
+
+
+def test_odom_tf_battery_and_sonar_carry_the_emulated_robot(bench: Bench) -> None:
+    odom_r = bench.reader("rt/r1/odom", Odometry)
+    tf_r = bench.reader("rt/tf", TFMessage, ros_qos(depth=100))
+    sonar_r = bench.reader("rt/r1/sonar", PointCloud2, SENSOR)  # as RViz subscribes
+    battery_r = bench.reader("rt/r1/battery_state", BatteryState)
+    motors_r = bench.reader("rt/r1/motors_state", Bool)
+    odoms = take_until(odom_r, 5, 5.0)
+    assert len(odoms) >= 5
+    # one odom per SIP: 10 Hz
+    stamps = [o.header.stamp.sec + o.header.stamp.nanosec * 1e-9 for o in odoms]
+    gaps = [b - a for a, b in pairwise(stamps)]
+    assert all(0.05 < g < 0.2 for g in gaps), gaps
+    assert abs(stamps[-1] - time.time()) < 1.0  # wall-clock stamps
+    o = odoms[-1]
+    assert (o.header.frame_id, o.child_frame_id) == ("r1/odom", "r1/base_link")
+    x, y, yaw = bench.fw.true_pose()
+    p = o.pose.pose
+    assert p.position.x == pytest.approx(x, abs=0.005)
+    assert p.position.y == pytest.approx(y, abs=0.005)
+    assert yaw_of(p.orientation) == pytest.approx(yaw, abs=0.01)
+    tfs = take_until(tf_r, 2, 3.0)
+    assert tfs
+    t = tfs[-1].transforms[0]
+    assert (t.header.frame_id, t.child_frame_id) == ("r1/odom", "r1/base_link")
+    assert t.transform.translation.x == pytest.approx(x, abs=0.005)
+    battery = take_until(battery_r, 1, 3.0)[-1]
+    assert battery.voltage == pytest.approx(13.0, abs=0.2) and battery.present
+    assert math.isnan(battery.percentage)  # a Pioneer does not measure it
+    assert take_until(motors_r, 1, 3.0)[-1].data == bench.fw.motors_enabled
+    # The sonars that see the wall 4 m ahead give points where the emulator's beam model (its
+    # physics, the truth here) puts the echo: transducer + range along its heading.
+    expected = []
+    for sx, sy, th in PARAMS.sonar_poses:
+        c, s = math.cos(yaw), math.sin(yaw)
+        r = beam_range(x + c * sx - s * sy, y + s * sx + c * sy, yaw + th, bench.world.walls)
+        if r < PARAMS.sonar_max_range_m:
+            expected.append((sx + r * math.cos(th), sy + r * math.sin(th)))
+    assert len(expected) >= 4  # the front of the ring
+    clouds = take_until(sonar_r, 10, 4.0)
+    points = []
+    for c in clouds:
+        assert c.header.frame_id == "r1/base_link" and c.point_step == 12
+        assert [f.name for f in c.fields] == ["x", "y", "z"]
+        points += [struct.unpack_from("<fff", bytes(c.data), 12 * i) for i in range(c.width)]
+    assert len(points) >= len(expected)  # ten SIPs fire the whole ring at least once
+    for px, py, pz in points:
+        assert pz == 0.0
+        assert min(math.hypot(px - ex, py - ey) for ex, ey in expected) < 0.005, (px, py)
+    for ex, ey in expected:  # and every echoing transducer shows up
+        assert min(math.hypot(px - ex, py - ey) for px, py, _ in points) < 0.005, (ex, ey)
+
+
+def test_tf_static_reaches_a_late_listener_with_the_sonar_ring(bench: Bench) -> None:
+    # created long after the bridge wrote it: transient-local keeps it for late joiners
+    late = bench.reader("rt/tf_static", TFMessage, TF_STATIC)
+    msg = take_until(late, 1, 3.0)
+    assert msg, "no /tf_static for a late listener"
+    transforms = msg[-1].transforms
+    assert len(transforms) == len(PARAMS.sonar_poses)
+    for i, (t, (sx, sy, th)) in enumerate(zip(transforms, PARAMS.sonar_poses, strict=True)):
+        assert (t.header.frame_id, t.child_frame_id) == ("r1/base_link", f"r1/sonar_{i}")
+        assert (t.transform.translation.x, t.transform.translation.y) == (sx, sy)
+        assert yaw_of(t.transform.rotation) == pytest.approx(th, abs=1e-9)
+
+
+def test_ros_discovery_info_names_the_node_and_its_endpoints(bench: Bench) -> None:
+    reader = bench.reader("ros_discovery_info", ParticipantEntitiesInfo,
+                          ros_qos(depth=1, transient_local=True))
+    infos = take_until(reader, 1, 3.0)
+    assert infos, "no ros_discovery_info"
+    info = infos[-1]
+    nodes = {(n.node_namespace, n.node_name): n for n in info.node_entities_info_seq}
+    assert ("/r1", "p3dx") in nodes
+    pubs = endpoints(bench, BuiltinTopicDcpsPublication, {"rt/r1/odom"})
+    odom = pubs["rt/r1/odom"]
+    assert bytes(info.gid.data) == odom.participant_key.bytes
+    node = nodes[("/r1", "p3dx")]
+    assert odom.key.bytes in {bytes(g.data) for g in node.writer_gid_seq}
+    assert len(node.reader_gid_seq) == 3 and len(node.writer_gid_seq) == 9
+
+
+def test_cmd_vel_drives_the_robot_and_silence_stops_it(bench: Bench) -> None:
+    enable_motors(bench)
+    odom_r = bench.reader("rt/r1/odom", Odometry)
+    with Publisher(bench, lambda k: Twist(Vector3(0.3, 0.0, 0.0), Vector3(0.0, 0.0, 0.1)),
+                   10.0) as pub:
+        assert wait_for(lambda: bench.true_speed()[0] > 0.25, 3.0), bench.true_speed()
+        time.sleep(0.5)
+        u, w = bench.true_speed()
+        assert u == pytest.approx(0.3, abs=0.03) and w == pytest.approx(0.1, abs=0.03)
+        odoms = take_until(odom_r, 3, 1.0)
+        assert odoms[-1].twist.twist.linear.x == pytest.approx(0.3, abs=0.03)
+    last = pub.last_write
+    # Still moving well after the last Twist: only the driver's 0.6 s timeout stops it ...
+    time.sleep(max(0.0, last + 0.45 - time.monotonic()))
+    assert bench.true_speed()[0] > 0.2
+    # ... and it does: zero velocity commanded, the robot decelerates to rest.
+    assert wait_for(lambda: abs(bench.true_speed()[0]) < 0.005, 3.0), bench.true_speed()
+    stopped_after = time.monotonic() - last
+    assert 0.6 < stopped_after < 2.5
+    time.sleep(0.3)
+    take_until(odom_r, 100, 0.05)  # drop the backlog
+    odom = take_until(odom_r, 1, 1.0)[-1]
+    x, y, yaw = bench.fw.true_pose()
+    assert x > 0.3
+    assert odom.pose.pose.position.x == pytest.approx(x, abs=0.01)
+    assert odom.pose.pose.position.y == pytest.approx(y, abs=0.01)
+    assert yaw_of(odom.pose.pose.orientation) == pytest.approx(yaw, abs=0.02)
+
+
+def test_nan_huge_values_and_a_1khz_flood_never_pass_the_limits(bench: Bench) -> None:
+    enable_motors(bench)
+    odom_r = bench.reader("rt/r1/odom", Odometry)
+    take_until(odom_r, 100, 0.05)
+    vmax, wmax = PARAMS.trans_vel_max_mps, PARAMS.rot_vel_max_radps
+    nasty = [math.nan, math.inf, -math.inf, 1e300, -1e300, 50.0, -50.0, 0.2, -0.2]
+
+    def make(k: int) -> Twist:
+        # huge and broken values, with the sign alternating so the robot stays near the start
+        return Twist(Vector3(nasty[k % len(nasty)] * (1 if (k // 200) % 2 else -1)),
+                     Vector3(0.0, 0.0, nasty[(k * 7) % len(nasty)]))
+
+    vel0 = bench.fw.stats.commands["VEL"]
+    worst_u = worst_w = 0.0
+    odoms: list[Odometry] = []
+    with Publisher(bench, make, 1000.0) as pub:
+        end = time.monotonic() + 1.5
+        while time.monotonic() < end:
+            u, w = bench.true_speed()
+            worst_u, worst_w = max(worst_u, abs(u)), max(worst_w, abs(w))
+            odoms += [o for o in odom_r.take(N=32) if isinstance(o, Odometry)]
+            time.sleep(0.005)
+    sent = pub.count
+    vels = bench.fw.stats.commands["VEL"] - vel0
+    assert sent > 800  # it was a flood
+    assert worst_u <= vmax + 0.01 and worst_w <= wmax + 0.02
+    # the driver kept its SIP cycle (10 Hz: no gap in odom) and the link was not flooded: at
+    # most one VEL per 20 ms reached the firmware
+    stamps = [o.header.stamp.sec + o.header.stamp.nanosec * 1e-9 for o in odoms]
+    assert len(odoms) >= 13 and max(b - a for a, b in pairwise(stamps)) < 0.2
+    assert vels <= 1.5 / 0.02 + 10
+    # the last Twist of the flood: whatever it was, the robot is not left beyond a stop/limit,
+    # and the driver answers at once afterwards
+    with Publisher(bench, lambda k: Twist(Vector3(math.nan)), 10.0):
+        assert wait_for(lambda: abs(bench.true_speed()[0]) < 0.005, 3.0)
+    with Publisher(bench, lambda k: Twist(Vector3(-0.2)), 10.0):
+        assert wait_for(lambda: bench.true_speed()[0] < -0.15, 3.0), bench.true_speed()
+
+
+def test_e_stop_latches_until_released(bench: Bench) -> None:
+    enable_motors(bench)
+    estop = bench.writer("rt/r1/e_stop", Bool)
+    time.sleep(0.3)  # matched
+    estop.write(Bool(True))
+    time.sleep(0.3)
+    with Publisher(bench, lambda k: Twist(Vector3(0.3)), 10.0):
+        time.sleep(1.0)
+        assert abs(bench.true_speed()[0]) < 0.005  # refused while latched
+        estop.write(Bool(False))
+        enable_motors(bench)
+        assert wait_for(lambda: bench.true_speed()[0] > 0.2, 3.0), bench.true_speed()
+
+
+def test_terminating_the_bridge_stops_the_robot(bench: Bench) -> None:
+    enable_motors(bench)
+    with Publisher(bench, lambda k: Twist(Vector3(-0.25)), 10.0):
+        assert wait_for(lambda: bench.true_speed()[0] < -0.2, 3.0)
+        bench.proc.send_signal(signal.SIGTERM)
+        out, err = bench.proc.communicate(timeout=10)
+    assert bench.proc.returncode == 128 + signal.SIGTERM, err  # stopped by a signal, cleanly
+    # stop, ENABLE 0, CLOSE: the firmware is left with zero setpoints, motors off, no session
+    # (its plant is no longer integrated once the SIPs stop, so its speed is not the measure)
+    assert wait_for(lambda: bench.fw.state != "open", 3.0)
+    assert bench.fw.targets == (0.0, 0.0) and not bench.fw.motors_enabled
+    counters = json.loads(out.strip().splitlines()[-1])
+    assert counters["received"] > 0 and counters["sent"] > 0 and counters["publish_errors"] == 0
