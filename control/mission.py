@@ -550,6 +550,18 @@ class MissionController:
         self._window = np.linspace(-1.0, 1.0, 11)
         self._tabulate()
 
+    def reset(self) -> None:
+        """Forget the commands sent and the posture goal (the robots were stopped by someone
+        else: a fleet follower whose leader was lost): the next step starts from rest, as a
+        controller built afresh would, without tabulating the mission again."""
+        c = self.m.controller
+        self._posture = None
+        self._posture_goal = None
+        self._last = np.zeros_like(self._last)
+        self.latency = (LatencyEstimator(self.theta, self.a, self.m.t0_s)
+                        if c.latency_compensation and c.law == "feedforward" else None)
+        self.delay = 0
+
     def change_formation(self, mission: Mission) -> None:
         """Take ``mission``'s formation schedule from now on (a fleet's formation change).
         A different reference object is tabulated again (lazily, a block at a time)."""

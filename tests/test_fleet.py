@@ -9,18 +9,17 @@ import math
 import signal
 import time
 from pathlib import Path
-from types import SimpleNamespace
 
 import numpy as np
 import pytest
 import yaml
+from fleet_helpers import TEXT, control, make_daemon, sip
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from p3dx import fleet as FL
 from p3dx.control import model as M
 from p3dx.control.mission import MissionController, MissionError, load_mission
-from p3dx.driver import Limits
 from p3dx.params import builtin_params
 from p3dx.paths import fixture
 
@@ -320,13 +319,16 @@ def test_a_follower_without_its_leader_stops_and_resumes() -> None:
     assert d.mode == "track" and d.command != (0.0, 0.0)
     lost = role.step(NOW + 0.1, own, None)
     assert lost.mode == "leader-lost" and lost.command == (0.0, 0.0)
-    assert role.controller is None and role.stale_cycles == 1
+    assert role.stale_cycles == 1
+    ctl = role.controller
     back = role.step(NOW + 0.2, own, _aligned(lead))
     assert back.mode == "track" and back.command is not None
-    # A fresh controller: its first command starts from rest, within one sample's ramp.
+    # The law starts afresh (its first command from rest, within one sample's ramp) with the
+    # controller built once: nothing is built on the control path.
     assert abs(back.command[0]) <= 2.0 * MISSION.t0_s + 1e-9
-    role.refill()
-    assert not role.needs_refill
+    assert role.controller is ctl
+    fresh = _role(1)
+    assert fresh.step(NOW + 0.2, own, _aligned(lead)).command == back.command
 
 
 def test_sips_in_one_cycle_step_once_and_the_mission_ends_stopped() -> None:
@@ -496,114 +498,11 @@ def test_bus_publishes_states_and_tracks_liveliness() -> None:
 
 
 # ---------------------------------------------------------------------------------------------
-# The daemon in this process, with a fake robot and a fake bus
+# The daemon in this process, with a fake robot and a fake bus (tests/fleet_helpers.py)
+
+_daemon, _sip, _control = make_daemon, sip, control
 
 
-class FakeRobot:
-    def __init__(self) -> None:
-        self.limits = dataclasses.replace(
-            Limits.from_params(PARAMS), trans_vel_max_mps=1.2, rot_vel_max_radps=5.2,
-            trans_accel_top_mps2=2.0, rot_accel_top_radps2=5.2)
-        self.params = PARAMS
-        self.calls: list[tuple] = []
-        self.last_tx_time = 0.0
-
-    def _call(self, *call: object) -> bool:
-        self.calls.append(call)
-        self.last_tx_time = time.monotonic()
-        return True
-
-    def set_velocity(self, v: float, w: float) -> bool:
-        return self._call("vel", v, w)
-
-    def stop(self) -> bool:
-        return self._call("stop")
-
-    def e_stop(self) -> bool:
-        return self._call("e_stop")
-
-    def enable_motors(self) -> bool:
-        return self._call("enable")
-
-    def set_limits(self, **limits: float) -> bool:
-        return self._call("limits")
-
-    def reset_odometry(self, pose: tuple[float, float, float]) -> None:
-        self._call("reset", pose)
-
-    def on_state(self, cb: object) -> None:
-        self.state_cb = cb
-
-    def on_event(self, cb: object) -> None:
-        pass
-
-    def close(self) -> None:
-        self._call("close")
-
-    def commands(self) -> list[tuple]:
-        return [c for c in self.calls if c[0] in ("vel", "stop", "e_stop")]
-
-
-class FakeBus:
-    def __init__(self) -> None:
-        self.published: list[tuple[str, object]] = []
-        self.subs: dict[str, object] = {}
-        self.alive_handlers: dict[str, object] = {}
-
-    def publish(self, key: str, payload: bytes) -> None:
-        self.published.append((key, FL.decode(payload)))
-
-    def subscribe(self, key: str, handler: object) -> str:
-        self.subs[key] = handler
-        return key
-
-    def unsubscribe(self, sub: object) -> None:
-        self.subs.pop(sub, None)  # type: ignore[arg-type]
-
-    def declare_alive(self, robot: str) -> None:
-        pass
-
-    def watch_alive(self, robot: str, handler: object) -> tuple[str, str]:
-        self.alive_handlers[robot] = handler
-        return ("alive", robot)
-
-    def close(self) -> None:
-        pass
-
-    def states(self) -> list[FL.StateMsg]:
-        return [m for k, m in self.published if isinstance(m, FL.StateMsg)]
-
-    def events(self) -> list[FL.EventMsg]:
-        return [m for k, m in self.published if isinstance(m, FL.EventMsg)]
-
-
-def _daemon(robot: str):
-    from p3dx.tools.daemon import Daemon
-
-    pose = MISSION.robots[["r1", "r2", "r3"].index(robot)].start
-    cfg = FL.parse_daemon_config({"fleet": "f", "robot": robot, "url": "loop://",
-                                  "pose": {"x_m": pose[0] - 0.2 * math.cos(pose[2]),
-                                           "y_m": pose[1] - 0.2 * math.sin(pose[2]),
-                                           "yaw_deg": math.degrees(pose[2])}})
-    d = Daemon(cfg)
-    fake, bus = FakeRobot(), FakeBus()
-    d.attach(fake, bus)
-    return d, fake, bus
-
-
-def _sip(d, t_wall: float, x: float, y: float, yaw: float, v: float = 0.0) -> None:
-    mono = t_wall - (time.time() - time.monotonic())
-    a = PARAMS.a_m
-    d.on_sip(SimpleNamespace(t=mono, x=x - a * math.cos(yaw), y=y - a * math.sin(yaw),
-                             yaw=yaw, v=v, w=0.0, battery_v=13.0))
-
-
-def _control(d, msg: FL.Message) -> None:
-    d.on_control(FL.encode(msg), "p3dx/f/mission", time.time())
-    d.drain()
-
-
-TEXT = Path(fixture("missions", "exp-line.yaml")).read_text()
 
 
 def test_the_daemon_leads_stops_on_estop_and_stays_stopped() -> None:

@@ -21,6 +21,7 @@ import signal
 import sys
 import threading
 import time
+from collections import OrderedDict
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -31,6 +32,8 @@ from p3dx.tools.cli import ToolError
 log = logging.getLogger("p3dx.daemon")
 
 _RUNNING_MODES = ("waiting", "track", "posture")
+#: how many cancelled mission ids a daemon remembers (re-sent copies of their starts refused)
+_MAX_CANCELLED = 256
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -78,6 +81,11 @@ class Daemon:
         self.mission_data: Any = None
         self.mode = "idle"
         self.estopped = False
+        # Starts received and not yet installed (id -> ref), and the ids an e-stop or a stop
+        # cancelled: an e-stop wins over every start received before it, even one whose
+        # controllers are still being built, and over copies of it re-sent later.
+        self._pending: dict[str, str] = {}
+        self._cancelled: OrderedDict[str, str] = OrderedDict()
         self.leader: _Leader | None = None
         self.last_cmd = (0.0, 0.0)
         self.last_k: int | None = None
@@ -278,8 +286,6 @@ class Daemon:
                 self.event("info", f"mission {self.mission_id}: done; robot stopped")
         if decision is None or decision.mode in ("skip", "waiting"):
             return
-        if self.role is not None and self.role.needs_refill:
-            self._work.put(("refill", self.role))
         if self.writer is None:
             return
         t = msg.t_sip
@@ -341,10 +347,22 @@ class Daemon:
         if isinstance(msg, FL.EStopMsg):
             self.estop(msg.reason or f"from {msg.sender}", ref)
         elif isinstance(msg, FL.StopMsg):
-            if msg.id is None or msg.id == self.mission_id:
-                self.stop(msg.reason or f"from {msg.sender}", ref)
+            with self._lock:
+                ours = msg.id is None or msg.id == self.mission_id or msg.id in self._pending
+            if ours:
+                self.stop(msg.reason or f"from {msg.sender}", ref, mission=msg.id)
             else:
                 self.event("info", f"stop for mission {msg.id}: not running it", ref)
+        elif isinstance(msg, FL.StartMsg):
+            with self._lock:
+                cancelled = self._cancelled.get(msg.id)
+                if cancelled is None:
+                    self._pending[msg.id] = ref
+            if cancelled is None:
+                self._work.put((msg.type, (msg, ref)))
+            else:
+                self._refuse(f"mission {msg.id}: cancelled by the {cancelled} received after "
+                             "it; start a new mission", ref)
         else:
             self._work.put((msg.type, (msg, ref)))
         if isinstance(msg, FL.StartMsg):
@@ -354,8 +372,20 @@ class Daemon:
             record.update(id=msg.id, t_s=msg.t_s, shape=msg.shape, blend_s=msg.blend_s)
         self._log("/fleet/control", t_rx, record, "p3dx.MissionEvent")
 
+    def _cancel(self, what: str, mission: str | None = None) -> None:
+        """Cancel ``mission`` (None: the running one and every start in flight); call with
+        the lock held."""
+        ids = [mission] if mission is not None else [*self._pending, self.mission_id]
+        for mid in ids:
+            if mid is not None:
+                self._cancelled[mid] = what
+                self._cancelled.move_to_end(mid)
+        while len(self._cancelled) > _MAX_CANCELLED:
+            self._cancelled.popitem(last=False)
+
     def estop(self, reason: str, ref: str | None = None) -> None:
         with self._lock:
+            self._cancel("e-stop")
             self.estopped = True
             self.role = None
             self.mode = "estop"
@@ -363,8 +393,11 @@ class Daemon:
             self.robot.e_stop()
         self.event("warning", f"E-STOP ({reason})", ref)
 
-    def stop(self, reason: str, ref: str | None = None) -> None:
+    def stop(self, reason: str, ref: str | None = None, *, mission: str | None = None,
+             cancel: bool = True) -> None:
         with self._lock:
+            if cancel:
+                self._cancel("stop", mission)
             running = self.role is not None
             self.role = None
             if self.mode != "estop":
@@ -427,11 +460,13 @@ class Daemon:
             kind, arg = item
             try:
                 if kind == "start":
-                    self._start_mission(*arg)
+                    try:
+                        self._start_mission(*arg)
+                    finally:
+                        with self._lock:
+                            self._pending.pop(arg[0].id, None)
                 elif kind == "formation":
                     self._change_formation(*arg)
-                elif kind == "refill":
-                    arg.refill()
             except Exception as exc:  # noqa: BLE001 - report, keep serving
                 log.exception("%s failed", kind)
                 self.event("error", f"{kind} failed: {exc}")
@@ -441,7 +476,6 @@ class Daemon:
     def _start_mission(self, msg: Any, ref: str) -> None:
         from p3dx import fleet as FL
         from p3dx.control.mission import MissionError
-        from p3dx.fleet_run import axle_start
 
         now = time.time()
         if msg.id == self.mission_id and self.role is not None:
@@ -464,37 +498,74 @@ class Daemon:
             self._refuse(f"rejected: {exc}", ref)
             return
         names = [r.name for r in mission.robots]
-        if self.role is not None:
-            self.stop(f"new mission {msg.id}")  # a new mission replaces whatever runs
         if self.name not in names:
             with self._lock:
-                self.mission_id = msg.id
-                self.mode = "idle"
-            self.event("info", f"mission {msg.id}: this robot is not in it; idle", ref)
+                cancelled = self._taken_back(msg.id)
+                if not cancelled:
+                    self.mission_id = msg.id
+                    self.mode = "idle"
+            if cancelled:
+                self._refuse_cancelled(msg.id, ref)
+            else:
+                self.event("info", f"mission {msg.id}: this robot is not in it; idle", ref)
             return
         index = names.index(self.name)
         robot = self.robot
-        if self.cfg.pose is None:
-            # No fleet frame of its own: the robot stands at its start in this mission.
-            robot.reset_odometry(axle_start(mission.robots[index].start, self._a))
-        robot.enable_motors()
         last = self._last_sip_wall or now
         phase = (last - msg.start_t) % mission.t0_s
+        # The controllers are built here, outside the lock: an e-stop or a stop arriving
+        # meanwhile acts at once, and cancels this start (checked below, under the lock).
         role = FL.FormationRole(
             mission, index, start_t=msg.start_t, phase_s=phase, theta=robot.params.theta,
             a=self._a, v_max=self.v_max, w_max=self.w_max, accel=self.accel, mission_id=msg.id)
         self._follow(None if index == 0 else names[0], mission)
         with self._lock:
-            self.role = role
-            self.mission_id = msg.id
-            self.mission_data = data
-            self.estopped = False
-            self.mode = "waiting"
-            self.last_k = None
-            self.last_err = None
+            cancelled = self._taken_back(msg.id)
+            replaced = None if cancelled else self.mission_id if self.role is not None else None
+        if cancelled:
+            self._refuse_cancelled(msg.id, ref)
+            return
+        if replaced is not None:  # a new mission replaces whatever runs
+            self.stop(f"new mission {msg.id}", cancel=False)
+        with self._lock:
+            if self._taken_back(msg.id):  # cancelled while the old mission was stopped
+                cancelled = True
+            else:
+                self._install(role, msg.id, data, mission, index, robot)
+        if cancelled:
+            self._refuse_cancelled(msg.id, ref)
+            return
         what = "leader" if index == 0 else f"follower {index} of {names[0]}"
         self.event("info", f"mission {msg.id} ({mission.name}, {mission.duration_s:g} s): "
                            f"{what}; starts in {msg.start_t - time.time():.2f} s", ref)
+
+    def _install(self, role: Any, mission_id: str, data: Any, mission: Any, index: int,
+                 robot: Any) -> None:
+        """Make ``role`` the running mission (lock held: nothing else commands meanwhile)."""
+        from p3dx.fleet_run import axle_start
+
+        if self.cfg.pose is None:
+            # No fleet frame of its own: the robot stands at its start in this mission.
+            robot.reset_odometry(axle_start(mission.robots[index].start, self._a))
+        robot.enable_motors()
+        self.role = role
+        self.mission_id = mission_id
+        self.mission_data = data
+        self.estopped = False
+        self.mode = "waiting"
+        self.last_k = None
+        self.last_err = None
+
+    def _taken_back(self, mission_id: str) -> bool:
+        """Whether an e-stop or stop received after this start cancelled it (lock held);
+        the start is no longer in flight either way."""
+        self._pending.pop(mission_id, None)
+        return mission_id in self._cancelled
+
+    def _refuse_cancelled(self, mission_id: str, ref: str) -> None:
+        what = self._cancelled.get(mission_id, "stop")
+        self._refuse(f"mission {mission_id}: cancelled by the {what} received after its start; "
+                     "not started", ref)
 
     def _follow(self, leader: str | None, mission: Any) -> None:
         from p3dx import fleet as FL

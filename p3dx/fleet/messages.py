@@ -184,6 +184,21 @@ def _no_constant(name: str) -> Any:
     raise ValueError(f"{name} is not a finite number")
 
 
+def _short(value: Any) -> str:
+    """A value for an error message, cut to a sane length (a 400-digit number stays short)."""
+    text = repr(value) if not isinstance(value, int) or abs(value) < 10**30 else \
+        f"a {len(str(abs(value)))}-digit integer"
+    return text if len(text) <= 40 else text[:37] + "..."
+
+
+def _as_float(value: int | float, where: str) -> float:
+    """JSON integers are unbounded; one past a double's range is out of range, not a crash."""
+    try:
+        return float(value)
+    except OverflowError:
+        raise MessageError("range", f"{where}: {_short(value)} is out of range") from None
+
+
 class _Check:
     """Field checks of one message object; each failure is a MessageError."""
 
@@ -208,9 +223,11 @@ class _Check:
         if isinstance(value, bool) or not isinstance(value, int | float):
             raise MessageError("schema", f"{self.kind}.{key}: expected a number, "
                                          f"got {type(value).__name__}")
-        if not math.isfinite(value) or not lo <= value <= hi:
-            raise MessageError("range", f"{self.kind}.{key}: {value!r} outside [{lo:g}, {hi:g}]")
-        return float(value)
+        number = _as_float(value, f"{self.kind}.{key}")
+        if not math.isfinite(number) or not lo <= number <= hi:
+            raise MessageError("range", f"{self.kind}.{key}: {_short(value)} outside "
+                                        f"[{lo:g}, {hi:g}]")
+        return number
 
     def integer(self, key: str, lo: int, hi: int, required: bool = True,
                 nullable: bool = False) -> int | None:
@@ -220,7 +237,8 @@ class _Check:
         if isinstance(value, bool) or not isinstance(value, int):
             raise MessageError("schema", f"{self.kind}.{key}: expected an integer")
         if not lo <= value <= hi:
-            raise MessageError("range", f"{self.kind}.{key}: {value!r} outside [{lo}, {hi}]")
+            raise MessageError("range", f"{self.kind}.{key}: {_short(value)} outside "
+                                        f"[{lo}, {hi}]")
         return value
 
     def text(self, key: str, max_len: int = MAX_TEXT, required: bool = True,
@@ -250,10 +268,11 @@ class _Check:
         for i, (v, b) in enumerate(zip(value, bounds, strict=True)):
             if isinstance(v, bool) or not isinstance(v, int | float):
                 raise MessageError("schema", f"{self.kind}.{key}[{i}]: expected a number")
-            if not math.isfinite(v) or abs(v) > b:
-                raise MessageError("range", f"{self.kind}.{key}[{i}]: {v!r} outside "
+            number = _as_float(v, f"{self.kind}.{key}[{i}]")
+            if not math.isfinite(number) or abs(number) > b:
+                raise MessageError("range", f"{self.kind}.{key}[{i}]: {_short(v)} outside "
                                             f"[-{b:g}, {b:g}]")
-            out.append(float(v))
+            out.append(number)
         return tuple(out)
 
     def mapping(self, key: str) -> dict[str, Any]:
@@ -285,8 +304,19 @@ def decode(payload: bytes, max_bytes: int = MAX_CONTROL_BYTES) -> Message:
     if v != VERSION:
         raise MessageError("version", f"protocol version {v}, this daemon speaks {VERSION}")
     kind = obj.get("type")
-    if kind not in _CLASSES:
-        raise MessageError("schema", f"unknown message type {str(kind)[:40]!r}")
+    if not isinstance(kind, str) or kind not in _CLASSES:
+        raise MessageError("schema", f"unknown message type {_short(kind)}")
+    try:
+        return _decode_fields(obj, kind)
+    except MessageError:
+        raise
+    except (TypeError, ValueError, OverflowError, RecursionError) as exc:
+        # A check that meets a value of a type it did not foresee: still a rejected
+        # message (counted, dropped), never an exception in the receiver's callback.
+        raise MessageError("schema", f"{kind}: {type(exc).__name__}: {str(exc)[:80]}") from None
+
+
+def _decode_fields(obj: dict[str, Any], kind: str) -> Message:
     c = _Check(obj, kind)
     head = {"sender": c.text("sender", 64, pattern=NAME_RE),
             "t": c.number("t", _T_MIN, _T_MAX),

@@ -49,12 +49,27 @@ def mission_data(text: str, source: str) -> Any:
     return data
 
 
+#: the shortest sample time a daemon's memory bound is stated for (a P3-DX sends a SIP every
+#: 100 ms; a shorter T0 only re-uses SIPs): a daemon accepts at most max_duration_s / this
+#: samples, whatever T0 the mission asks for
+MIN_BUDGET_T0_S = 0.1
+
+
 def mission_from_text(text: str, source: str, *, max_duration_s: float = 3600.0) -> Mission:
-    """Parse and validate a mission sent as YAML text; MissionError names what is wrong."""
+    """Parse and validate a mission sent as YAML text; MissionError names what is wrong.
+
+    A daemon's memory for a mission grows with its samples (duration_s / t0_s): at most
+    ``max_duration_s / MIN_BUDGET_T0_S`` are accepted, so a tiny t0_s cannot exhaust it."""
     mission = parse_mission(mission_data(text, source), source)
     if mission.duration_s > max_duration_s:
         raise MissionError(f"{source}: duration_s: {mission.duration_s:g} s is longer than "
                            f"this daemon accepts ({max_duration_s:g} s)")
+    samples = mission.duration_s / mission.t0_s
+    budget = max_duration_s / MIN_BUDGET_T0_S
+    if samples > budget:
+        raise MissionError(f"{source}: t0_s: {mission.t0_s:g} s gives {samples:.3g} samples in "
+                           f"{mission.duration_s:g} s; this daemon accepts at most "
+                           f"{budget:.0f} (safety.max_mission_s / {MIN_BUDGET_T0_S:g} s)")
     if mission.n_robots > MAX_MISSION_ROBOTS:
         raise MissionError(f"{source}: robots: at most {MAX_MISSION_ROBOTS}")
     return mission

@@ -211,8 +211,10 @@ class FormationRole:
         self._wmax = np.full(n, self.w_max)
         self._accel = None if accel is None else np.tile(np.asarray(accel, float), (n, 1))
         self.view = self._view(mission)
-        self.controller: MissionController | None = self._build()
-        self._spare: MissionController | None = self._build()
+        # Built once, here (the daemon builds roles in its worker thread, off the control
+        # path); a follower that lost its leader resets it instead of building another.
+        self.controller: MissionController = self._build()
+        self._reset_due = False
         self.last_k: int | None = None
         self.finished = False
         self.skipped = 0  # SIPs that fell in a cycle already stepped
@@ -229,23 +231,11 @@ class FormationRole:
         return MissionController(self.view, self._theta, self._a, self._vmax, self._wmax,
                                  self._accel)
 
-    def refill(self) -> None:
-        """Build a spare controller if the last one was used (call outside the control
-        thread: it takes a few ms per minute of mission)."""
-        if self._spare is None:
-            self._spare = self._build()
-
-    @property
-    def needs_refill(self) -> bool:
-        return self._spare is None
-
     def change_formation(self, mission: Mission) -> None:
         """The same mission with a new formation schedule (all robots change together)."""
         self.full = mission
         self.view = self._view(mission)
-        for ctl in (self.controller, self._spare):
-            if ctl is not None:
-                ctl.change_formation(self.view)
+        self.controller.change_formation(self.view)
 
     # -- the step ---------------------------------------------------------------------------
 
@@ -280,12 +270,12 @@ class FormationRole:
                 # No fresh leader: stop, and start the law afresh when the leader is back
                 # (its memory of commands sent would be wrong after a stop).
                 self.stale_cycles += 1
-                if self.controller is not None:
-                    self.controller = None
+                self._reset_due = True
                 return Decision("leader-lost", k, (0.0, 0.0))
             states = np.stack([np.asarray(leader.state, float), own_state])
-        if self.controller is None:
-            self.controller, self._spare = self._spare or self._build(), None
+        if self._reset_due:
+            self.controller.reset()
+            self._reset_due = False
         started = time.perf_counter()
         res = self.controller.step(k, states)
         step_s = time.perf_counter() - started
