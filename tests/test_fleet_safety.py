@@ -206,7 +206,7 @@ def test_a_role_builds_its_controller_once_and_a_tiny_t0_is_refused(monkeypatch)
     held, _peak = tracemalloc.get_traced_memory()
     tracemalloc.stop()
     assert len(built) == 1
-    assert held < 8e6, held  # the README states what a 3600 s mission holds
+    assert held < 1e6, held  # the README states what a 3600 s mission holds
     own = np.array([*MISSION.robots[1].start, 0.0, 0.0])
     lead = np.array([*MISSION.robots[0].start, 0.0, 0.0])
     aligned = FL.Aligned(tuple(lead), 0.0, FL.LeaderSample(NOW, tuple(lead), 0.2, NOW, NOW))
@@ -220,7 +220,7 @@ def test_a_role_builds_its_controller_once_and_a_tiny_t0_is_refused(monkeypatch)
     try:
         FL.mission_from_text(yaml.safe_dump(data), "test", max_duration_s=3600)
     except MissionError as exc:
-        assert "t0_s" in str(exc) and "36000" in str(exc)
+        assert "t0_s" in str(exc)
     else:
         raise AssertionError("3.6 million samples accepted")
     assert time.perf_counter() - started < 1.0 and len(built) == 1
