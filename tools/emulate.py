@@ -1,8 +1,10 @@
 """``p3dx emulate``: serve emulated Pioneer 3-DX robots on TCP ports and pseudo-terminals.
 
 Prints one line per robot with its endpoints, then ``ready``, and serves until SIGINT or
-SIGTERM; on exit the pty links are removed. Serving is always in real time (``--realtime`` is
-accepted for symmetry with ``p3dx run``; lock-step worlds are a library API, `p3dx.emulator.World`).
+SIGTERM; on exit the pty links are removed. On stderr it says when a client connects to a robot
+(opens a session) and leaves (closes it, or falls silent: the watchdog stops the robot).
+Serving is always in real time (``--realtime`` is accepted for symmetry with ``p3dx run``;
+lock-step worlds are a library API, `p3dx.emulator.World`).
 """
 
 from __future__ import annotations
@@ -11,6 +13,7 @@ import argparse
 import math
 import signal
 import sys
+import threading
 from typing import Any
 
 from p3dx.tools.cli import ToolError
@@ -85,6 +88,53 @@ def _build_world(args: argparse.Namespace) -> Any:
         raise ToolError(str(exc)) from None
 
 
+class SessionWatcher:
+    """Says on stderr when a client opens a session on a robot and when it leaves.
+
+    The server thread owns the firmwares; this thread only reads their session state and
+    watchdog flag every 50 ms (plain attribute reads), so serving is untouched. A client that
+    vanishes without CLOSE (a killed program, a pulled cable) keeps its session open in the
+    firmware, as on a robot: it shows as the 2 s watchdog stopping the robot.
+    """
+
+    def __init__(self, world: Any, out: Any = None, period_s: float = 0.05) -> None:
+        self.world = world
+        self.out = sys.stderr if out is None else out
+        self.period_s = period_s
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="p3dx-emulate-sessions",
+                                        daemon=True)
+
+    def __enter__(self) -> SessionWatcher:
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._stop.set()
+        self._thread.join(1.0)
+
+    def _say(self, text: str) -> None:
+        print(text, file=self.out, flush=True)
+
+    def _run(self) -> None:
+        fws = list(self.world.firmwares)
+        opened = [fw.state == "open" for fw in fws]
+        tripped = [bool(fw.watchdog_tripped) for fw in fws]
+        while not self._stop.wait(self.period_s):
+            for i, fw in enumerate(fws):
+                now_open, now_tripped = fw.state == "open", bool(fw.watchdog_tripped)
+                if now_open and not opened[i]:
+                    self._say(f"{fw.name}: client connected (session open over {fw.link})")
+                elif opened[i] and not now_open:
+                    self._say(f"{fw.name}: client left (session closed)")
+                elif now_open and now_tripped and not tripped[i]:
+                    self._say(f"{fw.name}: client silent for {fw.params.watchdog_s:g} s: "
+                              "watchdog stopped the robot (client gone?)")
+                elif now_open and tripped[i] and not now_tripped:
+                    self._say(f"{fw.name}: client commanding again")
+                opened[i], tripped[i] = now_open, now_tripped
+
+
 def run(args: argparse.Namespace) -> int:
     from p3dx.emulator import Server
 
@@ -109,7 +159,8 @@ def run(args: argparse.Namespace) -> int:
         for ep in server.endpoints:
             print(ep.describe())
         print("ready", flush=True)
-        server.serve_forever()
+        with SessionWatcher(world):
+            server.serve_forever()
     finally:
         server.close()
         for sig, handler in previous.items():

@@ -56,6 +56,8 @@ def _report(robot: Any, url: str) -> dict[str, Any]:
         out.update({
             "battery_v": state.battery_v,
             "pose": {"x": state.x, "y": state.y, "yaw": state.yaw},
+            "pose_frame": "relative to the robot's pose at this connection (odometry starts at "
+                          "0, 0, 0 on the first SIP)",
             "velocity": {"v": state.v, "w": state.w, "left": state.left, "right": state.right},
             "flags": {
                 "motors_enabled": state.motors_enabled, "estop": state.estop,
@@ -103,9 +105,13 @@ def _print_text(r: dict[str, Any]) -> None:
     else:
         p, f = r["pose"], r["flags"]
         print(f"battery   {r['battery_v']:.1f} V")
+        # The driver's odometry starts at (0, 0, 0) on the first SIP of each connection (as
+        # ARIA's does), so the pose says nothing about where the robot is: say so, beside the
+        # robot's own counters, which keep counting from its power-on.
         print(f"pose      x {p['x']:.3f} m, y {p['y']:.3f} m, yaw {math.degrees(p['yaw']):.1f} deg"
-              f" (raw XPOS {r['sip']['xpos']}, YPOS {r['sip']['ypos']}, "
-              f"THPOS {r['sip']['thpos']})")
+              " relative to the robot's pose at this connection")
+        print(f"          (robot's counters since power-on: XPOS {r['sip']['xpos']}, "
+              f"YPOS {r['sip']['ypos']}, THPOS {r['sip']['thpos']})")
         print(f"motors    {'enabled' if f['motors_enabled'] else 'disabled'}, "
               f"sonar {'on' if f['sonar_enabled'] else 'off'}, "
               f"e-stop {'PRESSED' if f['estop'] else 'released'}, "

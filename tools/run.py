@@ -63,6 +63,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--usb-latency-ms", type=float, metavar="MS",
                    help="emulated robots behind a USB serial adapter with this latency timer "
                         "(FTDI: 16 by default, 1 with low_latency), both directions")
+    p.add_argument("--yes", action="store_true",
+                   help="real robots: start without asking (for scripts; the robots must "
+                        "already stand at their start poses)")
     p.add_argument("--params", metavar="FILE",
                    help="robot parameters (YAML or ARIA .p), e.g. theta from p3dx calibrate; "
                         "emulated robots are built from them too")
@@ -147,6 +150,41 @@ def parse_robot_urls(mission: Mission, given: list[str]) -> list[str]:
     return [urls[n] for n in names]
 
 
+def confirm_real_robots(mission: Mission, urls: list[str], a_m: float, *, yes: bool,
+                        stdin: Any = None, out: Any = None) -> None:
+    """Before real robots move: show where each must stand, and wait for the operator's "y".
+
+    Each robot's odometry starts at its mission start pose, so a robot standing elsewhere
+    drives the formation into the wrong places (or into each other). With ``yes`` the table is
+    shown and the run starts; without a terminal to ask on, the run is refused.
+    """
+    from p3dx import fleet_run as R
+
+    stdin = sys.stdin if stdin is None else stdin
+    out = sys.stderr if out is None else out
+    print(f"mission {mission.name}: {len(urls)} real robot(s) will move. Place each one first "
+          "(mission frame, metres and degrees):", file=out)
+    for spec, url in zip(mission.robots, urls, strict=True):
+        x, y, yaw = spec.start
+        ax, ay, _ = R.axle_start(spec.start, a_m)
+        print(f"  {spec.name:<6} {url:<28} axle centre ({ax:+.2f}, {ay:+.2f}), facing "
+              f"{math.degrees(yaw):+.0f}°  (controlled point ({x:+.2f}, {y:+.2f}))", file=out)
+    if yes:
+        return
+    if not (hasattr(stdin, "isatty") and stdin.isatty()):
+        raise ToolError("real robots: cannot ask for confirmation (stdin is not a terminal); "
+                        "place the robots as shown and pass --yes to start without asking")
+    print("Are the robots at these poses, with room to drive? Start? [y/N] ", end="", file=out,
+          flush=True)
+    answer = stdin.readline().strip().lower()
+    if answer not in ("y", "yes"):
+        raise Declined("not started (no 'y'); the robots did not move")
+
+
+class Declined(Exception):
+    """The operator did not confirm the start: nothing moved (exit 1, not a usage error)."""
+
+
 class MissionLog:
     """What ``--log`` records beside the raw bytes: poses, commands, formation, errors."""
 
@@ -204,9 +242,13 @@ def execute(mission: Mission, args: argparse.Namespace, progress: bool) -> tuple
                 raise ToolError("--robust applies to emulated robots only")
             if getattr(args, "usb_latency_ms", None) is not None:
                 raise ToolError("--usb-latency-ms applies to emulated robots only")
-            fleet: Any = R.ThreadedFleet(mission, parse_robot_urls(mission, args.robot),
-                                         log=log.writer if log else None, params=params,
-                                         **driver_options)
+            from p3dx.params import builtin_params
+
+            urls = parse_robot_urls(mission, args.robot)
+            confirm_real_robots(mission, urls, (params or builtin_params("p3dx-sh")).a_m,
+                                yes=getattr(args, "yes", False))
+            fleet: Any = R.ThreadedFleet(mission, urls, log=log.writer if log else None,
+                                         params=params, **driver_options)
             kind = "real robots"
         else:
             faults = robust_faults(mission) if args.robust else mission_faults(mission)
@@ -242,6 +284,7 @@ def execute(mission: Mission, args: argparse.Namespace, progress: bool) -> tuple
 
         def on_step(k: int, cycle: Any, res: Any) -> None:
             t = k * mission.t0_s
+            reached[0] = t
             if log:
                 log.step(mission, fleet.names, k, cycle, res, t)
             now = time.monotonic()
@@ -253,7 +296,15 @@ def execute(mission: Mission, args: argparse.Namespace, progress: bool) -> tuple
                       + "  ".join(f"{n} {e:7.1f}" for n, e in zip(fleet.names, err, strict=True)),
                       file=sys.stderr)
 
-        run = R.run_mission(mission, fleet, on_step=on_step, steps=total)
+        reached = [0.0]
+        try:
+            run = R.run_mission(mission, fleet, on_step=on_step, steps=total)
+        except KeyboardInterrupt:
+            # run_mission's cleanup has stopped and closed every robot (stop, ENABLE 0, CLOSE)
+            print(f"p3dx run: interrupted at t = {reached[0]:.1f} s of {mission.duration_s:g}; "
+                  "robots stopped" + (f"; log so far: {args.log}" if args.log else ""),
+                  file=sys.stderr)
+            raise
         run.info["wall_s"] = time.monotonic() - start
         run.info["misses"] = getattr(fleet, "misses", 0)
         return run, kind
@@ -316,7 +367,11 @@ def run(args: argparse.Namespace) -> int:
 
         require("matplotlib", "plot")
     realtime = bool(args.realtime or args.robot)
-    mission_run, kind = execute(mission, args, progress=realtime and not args.json)
+    try:
+        mission_run, kind = execute(mission, args, progress=realtime and not args.json)
+    except Declined as exc:
+        print(f"p3dx run: {exc}", file=sys.stderr)
+        return 1
     metrics = mission_metrics(mission, mission_run.record, mission_run.names)
     metrics["backend"] = kind
     metrics["law"] = mission.controller.law
