@@ -14,6 +14,7 @@ BENCHES: dict[str, tuple[str, str, str]] = {
     "driver": ("p3dx.tools.bench_driver", "run", "SIP-to-command latency on ptys, CPU use"),
     "control": ("p3dx.tools.bench_control", "run", "one control step for 3..10,000 robots"),
     "fleet": ("p3dx.tools.bench_fleet", "run", "leader-state latency over Zenoh"),
+    "ros2": ("p3dx.tools.bench_ros2", "run", "ROS 2 bridge: SIP to odom, cmd_vel to VEL, CPU"),
 }
 
 
