@@ -68,6 +68,7 @@ from p3dx.driver_state import (
 )
 from p3dx.odometry import Odometry
 from p3dx.params import RobotParams
+from p3dx.sip_check import implausible
 
 if TYPE_CHECKING:
     from p3dx.link import Robot
@@ -216,6 +217,10 @@ class DriverCore(Handshake, Commands):
         self.odometry = Odometry(initial_pose)
         self._sonar_ranges: list[float | None] = []
         self._seq = 0
+        # the false-frame guard (`_plausible`)
+        self._last_good_sip = -math.inf
+        self._suspect: tuple[tuple[int, int, int], float] | None = None
+        self._implausible_notice_at = -math.inf
 
         # motion
         self._trans: _Trans = None
@@ -554,9 +559,12 @@ class DriverCore(Handshake, Commands):
         params = self.params
         assert params is not None
         self.stats.sips += 1
-        self._seq += 1
         self._sips_since_open += 1
+        if not self._plausible(sip, now, params):
+            return
+        self._seq += 1
         self._last_sip = now
+        self._last_good_sip = now
         x, y, yaw = self.odometry.update(sip.xpos, sip.ypos, sip.thpos,
                                          params.dist_conv_factor, params.angle_conv_factor)
 
@@ -593,6 +601,45 @@ class DriverCore(Handshake, Commands):
         )
         if self.phase == "connected":
             self._events.append(State(now, state))
+
+    def _plausible(self, sip: P.Sip, now: float, params: RobotParams) -> bool:
+        """False for a SIP the robot cannot have sent (see `p3dx.sip_check`): it is counted,
+        reported (a `Notice` at most once a second) and dropped: no state, no pose change, and
+        it does not keep the link alive. Counters that jump for good (two SIPs in a row agree
+        with each other) are taken as a new origin, the pose carrying on."""
+        lim = self.limits or Limits.from_params(params)
+        odo = self.odometry
+        check = {
+            "dist_conv_mm": params.dist_conv_factor, "angle_conv": params.angle_conv_factor,
+            "vel_conv_mm": params.vel_conv_factor, "trans_top_mps": lim.trans_vel_top_mps,
+            "rot_top_radps": lim.rot_vel_top_radps,
+        }
+        elapsed = max(now - self._last_good_sip, self.sip_cycle_s)
+        why = implausible(odo.raw_step(sip.xpos, sip.ypos, sip.thpos), elapsed, sip.l_vel,
+                          sip.r_vel, sip.rotvel, **check)
+        if why is None:
+            self._suspect = None
+            return True
+        suspect = self._suspect
+        raw = odo.raw(sip.xpos, sip.ypos, sip.thpos)
+        if suspect is not None and implausible(
+                odo.raw_step(sip.xpos, sip.ypos, sip.thpos, since=suspect[0]),
+                max(now - suspect[1], self.sip_cycle_s), sip.l_vel, sip.r_vel, sip.rotvel,
+                **check) is None:
+            # Two SIPs in a row agree: the counters really moved (a firmware reset, SETO by
+            # another client). Take them as the new origin; the pose carries on.
+            self._suspect = None
+            odo.forget_raw()
+            self._events.append(Notice(now, f"odometry counters jumped ({why}) and stayed: "
+                                            f"taken as the new origin"))
+            return True
+        self._suspect = (raw, now)
+        self.stats.implausible_sips += 1
+        if now >= self._implausible_notice_at + 1.0:
+            self._implausible_notice_at = now
+            self._events.append(Notice(now, f"implausible SIP ignored: {why} (a false frame; "
+                                            f"{self.stats.implausible_sips} so far)"))
+        return False
 
 
 def __getattr__(name: str) -> Callable[..., Any] | type:

@@ -274,6 +274,8 @@ class DriverStats:
     baud_switch_failures: int = 0
     unknown_sonar: int = 0
     controller_resets: int = 0
+    #: SIPs dropped as physically impossible (false frames, `p3dx.sip_check`)
+    implausible_sips: int = 0
 
 
 Phase = Literal[

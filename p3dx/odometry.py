@@ -52,10 +52,16 @@ class Odometry:
     def has_origin(self) -> bool:
         return self._last_raw is not None
 
-    def raw_step(self, xpos: int, ypos: int, thpos: int) -> tuple[int, int, int] | None:
-        """The raw counter change (dx, dy, dth) from the last SIP to this one, without
-        taking it; None when the next SIP sets the origin."""
-        last = self._last_raw
+    @staticmethod
+    def raw(xpos: int, ypos: int, thpos: int) -> tuple[int, int, int]:
+        """A SIP's counters as this class keeps them (15-bit positions)."""
+        return (xpos & 0x7FFF, ypos & 0x7FFF, thpos)
+
+    def raw_step(self, xpos: int, ypos: int, thpos: int,
+                 since: tuple[int, int, int] | None = None) -> tuple[int, int, int] | None:
+        """The raw counter change (dx, dy, dth) from the last SIP taken (or from ``since``)
+        to this one, without taking it; None when there is nothing to compare with."""
+        last = self._last_raw if since is None else since
         if last is None:
             return None
         period = self.heading_period

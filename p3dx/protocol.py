@@ -1313,7 +1313,11 @@ class Decoder:
     """Incremental frame decoder for one direction. ``feed`` never raises.
 
     It hunts ``FA FB``; a frame with a bad checksum or count costs only its first byte, so a
-    false header never hides the real frame behind it (unlike ARIA's receiver). The result
+    false header that fails its checks never hides the real frame behind it (unlike ARIA's
+    receiver). One whose count and 16-bit checksum match by chance (about 1 in 65,536 false
+    headers in random bytes) is accepted, and the up to 255 bytes it spans, real frames
+    included, are taken as its data: inherent to the protocol. The driver never acts on such a
+    SIP (`p3dx.sip_check`). The result
     depends only on the bytes, not on how they were chunked. A checksum-valid frame whose data
     does not parse (a SIP too short for its sonar count, say) is counted as ``malformed`` and
     given as an ``Unknown`` (or ``RawCommand``) so that nothing is lost.

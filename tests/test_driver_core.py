@@ -833,19 +833,11 @@ def _sip(x: int, y: int, th: int, **kw: object) -> bytes:
     return P.Sip(0x32, x & 0xFFFF, y & 0xFFFF, th, **kw).encode()  # type: ignore[arg-type]
 
 
-@settings(max_examples=60, deadline=None)
-@given(
-    steps=st.lists(st.tuples(st.integers(-4000, 4000), st.integers(-4000, 4000),
-                             st.integers(-2000, 2000)), min_size=1, max_size=40),
-    start=st.tuples(st.integers(0, 0x7FFF), st.integers(0, 0x7FFF), st.integers(0, 4095)),
-    signed_heading=st.booleans(),
-    flag_bit15=st.booleans(),
-)
-def test_pose_integrates_unwrapped_counter_deltas(steps, start, signed_heading, flag_bit15):
-    core = _hand_connected()
+def _feed_steps(feed: Callable[[int, int, int, float], None], steps, start, signed_heading,
+                flag_bit15) -> tuple[int, int, int]:  # noqa: ANN001
     x, y, th = start
     t = 0.2
-    core.feed(_sip(x, y, th), t)
+    feed(x, y, th, t)
     ux = uy = uth = 0
     for dx, dy, dth in steps:
         ux, uy, uth = ux + dx, uy + dy, uth + dth
@@ -854,17 +846,62 @@ def test_pose_integrates_unwrapped_counter_deltas(steps, start, signed_heading, 
             raw_th -= 4096  # MobileSim's −2048..2048 form
         hi = 0x8000 if flag_bit15 else 0  # bit 15 is ignored
         t += 0.1
-        core.feed(_sip(((x + ux) % 0x8000) | hi, ((y + uy) % 0x8000) | hi, raw_th), t)
-    state = core.state
-    assert state is not None
+        feed(((x + ux) % 0x8000) | hi, ((y + uy) % 0x8000) | hi, raw_th, t)
+    return ux, uy, uth
+
+
+def _assert_pose(pose: tuple[float, float, float], th: int, ux: int, uy: int, uth: int,
+                 dist: float = 1.0) -> None:
     # the first SIP defines the frame: heading th there reads 0
     a = -th * SH.angle_conv_factor
-    ex = (math.cos(a) * ux - math.sin(a) * uy) / 1000.0
-    ey = (math.sin(a) * ux + math.cos(a) * uy) / 1000.0
-    assert state.x == pytest.approx(ex, abs=1e-9)
-    assert state.y == pytest.approx(ey, abs=1e-9)
-    assert math.remainder(state.yaw - uth * SH.angle_conv_factor, 2 * math.pi) == \
+    ex = (math.cos(a) * ux - math.sin(a) * uy) * dist / 1000.0
+    ey = (math.sin(a) * ux + math.cos(a) * uy) * dist / 1000.0
+    assert pose[0] == pytest.approx(ex, abs=1e-9)
+    assert pose[1] == pytest.approx(ey, abs=1e-9)
+    assert math.remainder(pose[2] - uth * SH.angle_conv_factor, 2 * math.pi) == \
         pytest.approx(0.0, abs=1e-9)
+
+
+_START = st.tuples(st.integers(0, 0x7FFF), st.integers(0, 0x7FFF), st.integers(0, 4095))
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    steps=st.lists(st.tuples(st.integers(-4000, 4000), st.integers(-4000, 4000),
+                             st.integers(-2000, 2000)), min_size=1, max_size=40),
+    start=_START, signed_heading=st.booleans(), flag_bit15=st.booleans(),
+)
+def test_odometry_integrates_unwrapped_counter_deltas(steps, start, signed_heading, flag_bit15):
+    # The integrator alone, with steps up to an eighth of the counter range (far beyond what
+    # a robot does in a cycle: the driver's false-frame guard would drop those SIPs).
+    from p3dx.odometry import Odometry
+
+    odo = Odometry()
+
+    def feed(x: int, y: int, th: int, t: float) -> None:
+        odo.update(x, y, th, SH.dist_conv_factor, SH.angle_conv_factor)
+
+    ux, uy, uth = _feed_steps(feed, steps, start, signed_heading, flag_bit15)
+    _assert_pose(odo.pose, start[2], ux, uy, uth)
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    # what a p3dx-sh can do in one 100 ms cycle: 0.12 m, 30 degrees (340 units)
+    steps=st.lists(st.tuples(st.integers(-80, 80), st.integers(-80, 80),
+                             st.integers(-340, 340)), min_size=1, max_size=40),
+    start=_START, signed_heading=st.booleans(), flag_bit15=st.booleans(),
+)
+def test_pose_integrates_unwrapped_counter_deltas(steps, start, signed_heading, flag_bit15):
+    core = _hand_connected()
+
+    def feed(x: int, y: int, th: int, t: float) -> None:
+        core.feed(_sip(x, y, th), t)
+
+    ux, uy, uth = _feed_steps(feed, steps, start, signed_heading, flag_bit15)
+    state = core.state
+    assert state is not None and core.counters()["implausible_sips"] == 0
+    _assert_pose(state.pose, start[2], ux, uy, uth)
 
 
 def test_rot_vel_from_wheels_when_the_sip_has_no_rotvel() -> None:
