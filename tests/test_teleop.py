@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import fcntl
 import io
+import logging
 import math
 import os
 import select
@@ -20,6 +21,7 @@ import sys
 import termios
 import threading
 import time
+from collections import deque
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from typing import Any
@@ -31,6 +33,7 @@ from hypothesis import strategies as st
 from p3dx import protocol as P
 from p3dx.emulator import Server, World
 from p3dx.tools import cli
+from p3dx.tools import teleop as T
 from p3dx.tools.teleop import (
     ESC,
     KEY_DOWN,
@@ -50,6 +53,7 @@ from p3dx.tools.teleop import (
     Stop,
     TeleopState,
     ToggleMotors,
+    help_lines,
     render_status,
 )
 
@@ -266,6 +270,49 @@ def test_status_shows_the_state_and_the_link() -> None:
     assert "(no SIP yet)" in "\n".join(render_status(None, ts, view))
 
 
+def test_everything_fits_an_80_by_24_terminal() -> None:
+    """The issue: at 80 columns `last key: v +0.` was cut and the key help wrapped."""
+    ts = _state(1.2, 300.0, max_speed=1.2, max_turn=300 * DEG)
+    ts.press("m")  # the longest command text: both negative
+    ts.press("b")  # and the e-stop latch shown
+    worst = _FakeState(x=-1234.567, y=-1234.567, yaw=math.radians(-179.9), v=-1.2,
+                       w=math.radians(-300), motors_enabled=False, estop=True, stall_left=True,
+                       front_bumpers=0b11111, rear_bumpers=0b11111, stale=True)
+    views = [LinkView("LOST (reopening the port)", 0.6, driving_for=None, timed_out_ago=12.3,
+                      message="x" * 200),
+             LinkView("RECONNECTING", 10.0, driving_for=0.1, timed_out_ago=None,
+                      message="e-stop latched: press r to release")]
+    for view in views:
+        for state in (worst, None):
+            status = render_status(state, ts, view)
+            assert all(len(line) <= 79 for line in status), [ln for ln in status
+                                                              if len(ln) > 79]
+    assert render_status(worst, ts, views[0])[-1].endswith("x…")  # cut visibly
+    helps = help_lines(0.6)
+    assert all(len(line) <= 79 for line in helps), helps
+    # the screen: two title lines, the help, a blank line, the block
+    assert 2 + len(helps) + 1 + len(render_status(worst, ts, views[0])) <= 24
+
+
+def test_driver_notices_go_to_the_message_line_not_the_terminal(
+        caplog: pytest.LogCaptureFixture) -> None:
+    """A command-timeout warning from the driver's logger while the block is on screen
+    reaches no handler above ``p3dx`` (stderr, here pytest's capture); after, it does again."""
+    notices = T._Notices()
+    with T._notices_to(notices):
+        logging.getLogger("p3dx.link").warning(
+            "%s: %s", "teleop", "no velocity command for 0.60 s: commanded zero velocity")
+    logging.getLogger("p3dx.link").warning("after the session: on stderr again")
+    assert [r.getMessage() for r in caplog.records] == ["after the session: on stderr again"]
+    session = T._Session.__new__(T._Session)  # only the message logic, no robot
+    session.notices, session.events, session.message = notices, deque(), ""
+    session.timed_out_at = session.last_drive_at = None
+    session._timeout_type = type(None)
+    session.take_events(0.0)
+    assert session.message == ("driver: teleop: no velocity command for 0.60 s: commanded "
+                               "zero velocity")
+
+
 # --------------------------------------------------------------------------------------------
 # Command line, without a terminal
 
@@ -332,7 +379,8 @@ class _Terminal:
 
     def __init__(self, *args: str) -> None:
         self.master, self.slave = os.openpty()
-        fcntl.ioctl(self.slave, termios.TIOCSWINSZ, struct.pack("HHHH", 40, 120, 0, 0))
+        # The smallest terminal teleop is made for: 80 columns, 24 rows.
+        fcntl.ioctl(self.slave, termios.TIOCSWINSZ, struct.pack("HHHH", 24, 80, 0, 0))
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "p3dx", "teleop", *args],
             stdin=self.slave, stdout=self.slave, stderr=self.slave, start_new_session=True,
@@ -492,6 +540,11 @@ def test_drive_in_a_pseudo_terminal(emulator: _Emulator) -> None:
         x2, _, _ = emu.pose()
         assert x2 > x1
         term.wait_for("command timeout stopped the robot", 2.0)
+        # The driver's warning went to the status block, not raw onto the terminal, and the
+        # last key's command is shown whole at 80 columns.
+        assert "commanded zero velocity" not in term.text()
+        term.wait_for("no key for 0.60 s: stopped", 1.0)
+        assert "last key  v +0.30 m/s  w +0 deg/s" in term.text()
 
         # Hold j: turn left on the spot.
         xa, ya, yawa = emu.pose()

@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import argparse
 import codecs
+import logging
 import math
 import os
 import select
@@ -71,6 +72,8 @@ KEY_OTHER = "other"  # an escape sequence with no binding (F keys, Home, …)
 ESC_WAIT_S = 0.05
 
 REDRAW_S = 0.2  # status block redraw period (5 Hz)
+#: The width every line is made for: an 80×24 terminal, last column free.
+MAX_COLUMNS = 79
 KEY_REDRAW_S = 0.05  # sooner redraw after a key, for feedback
 
 SCALE_UP = 1.1
@@ -181,7 +184,7 @@ def help_lines(timeout_s: float) -> list[str]:
         "   u    i    o     i / ,  forward / backward      q / z  both speeds +/-10%",
         "   j    k    l     j / l  turn left / right       w / x  linear speed +/-10%",
         "   m    ,    .     u o m .  arcs (arrows: i , j l)  e / c  angular speed +/-10%",
-        "space or k: stop   t: motors on/off   b: E-STOP (r releases)   Esc or Ctrl-C: quit",
+        "space/k: stop   t: motors on/off   b: E-STOP (r releases)   Esc or Ctrl-C: quit",
         f"Hold a key to keep moving: the robot stops {timeout_s:g} s after the last key.",
     ]
 
@@ -388,11 +391,12 @@ def render_status(state: Any, teleop: TeleopState, link: LinkView) -> list[str]:
     top_w = "" if not math.isfinite(teleop.max_turn) else \
         f" (max {math.degrees(teleop.max_turn):.0f})"
     lines.append(f"set       speed {teleop.speed:.2f} m/s{top_v}   "
-                 f"turn {math.degrees(teleop.turn):.0f} deg/s{top_w}   last key: {cmd_text}")
+                 f"turn {math.degrees(teleop.turn):.0f} deg/s{top_w}")
+    lines.append(f"last key  {cmd_text}")
     if state is None:
         lines += ["battery   -", "motors    -", "stall     -"]
     else:
-        latch = "   teleop E-STOP latched (r releases)" if teleop.estop_latched else ""
+        latch = "   E-STOP latched (r)" if teleop.estop_latched else ""
         lines.append(f"battery   {state.battery_v:.1f} V")
         lines.append(f"motors    {_flag(state.motors_enabled, 'enabled', 'OFF (t enables)')}   "
                      f"e-stop button {_flag(state.estop, 'PRESSED', 'released')}{latch}")
@@ -408,9 +412,13 @@ def render_status(state: Any, teleop: TeleopState, link: LinkView) -> list[str]:
     else:
         timer = "idle"
     stale = " (state stale)" if state is not None and state.stale else ""
-    lines.append(f"link      {link.phase}{stale}   command timeout {link.timeout_s:g} s: {timer}")
+    lines.append(f"link      {link.phase}{stale}   command timeout {link.timeout_s:g} s")
+    lines.append(f"timer     {timer}")
     lines.append(f"message   {link.message}")
-    return lines
+    # Everything fits an 80-column terminal (the last column left free: a full line wraps
+    # on some terminals); only free text (a link-loss reason) can be longer: cut visibly.
+    return [line if len(line) <= MAX_COLUMNS else line[:MAX_COLUMNS - 1] + "…"
+            for line in lines]
 
 
 # --------------------------------------------------------------------------------------------
@@ -526,6 +534,33 @@ class _Signals:
             signal.signal(s, h)
 
 
+class _Notices(logging.Handler):
+    """The driver's log notices (``p3dx.*`` loggers: link lost, command timeout …) while the
+    status block is on screen: kept for its message line. Written to the terminal they would
+    scroll the screen and leave stale lines above the block."""
+
+    def __init__(self) -> None:
+        super().__init__(logging.WARNING)
+        self.texts: deque[str] = deque(maxlen=20)  # appended by the driver's threads
+
+    def emit(self, record: logging.LogRecord) -> None:
+        self.texts.append(record.getMessage())
+
+
+@contextmanager
+def _notices_to(handler: _Notices) -> Iterator[None]:
+    """Route the ``p3dx`` loggers to ``handler`` only (not to stderr), and back."""
+    logger = logging.getLogger("p3dx")
+    propagate = logger.propagate
+    logger.addHandler(handler)
+    logger.propagate = False
+    try:
+        yield
+    finally:
+        logger.removeHandler(handler)
+        logger.propagate = propagate
+
+
 def _link_phase(robot: Any) -> str:
     phase = robot.core.phase
     if phase == "connected":
@@ -553,9 +588,10 @@ class _Session:
     """One teleop session on a connected robot: keys in, commands out, status drawn."""
 
     def __init__(self, robot: Any, teleop: TeleopState, timeout_s: float, fd: int,
-                 screen: _Screen) -> None:
+                 screen: _Screen, notices: _Notices | None = None) -> None:
         from p3dx.driver import CommandTimeout
 
+        self.notices = notices if notices is not None else _Notices()
         self.robot = robot
         self.teleop = teleop
         self.timeout_s = timeout_s
@@ -610,6 +646,10 @@ class _Session:
         return True
 
     def take_events(self, now: float) -> None:
+        # Notices first: an event that has a shorter text of its own (the command timeout is
+        # both logged and an event, logged first) then overrides its notice.
+        while self.notices.texts:
+            self.message = f"driver: {self.notices.texts.popleft()}"
         while self.events:
             ev = self.events.popleft()
             if isinstance(ev, self._timeout_type):
@@ -695,10 +735,11 @@ def run(args: argparse.Namespace) -> int:
                          + "\n".join(help_lines(timeout_s)) + "\n\n")
             if robot.enable_motors():
                 teleop.motors_asked(True, time.monotonic())
-            session = _Session(robot, teleop, timeout_s, fd, screen)
+            notices = _Notices()
+            session = _Session(robot, teleop, timeout_s, fd, screen, notices)
             screen.write("\x1b[?25l")  # hide the cursor while the block is redrawn
             try:
-                with _raw_terminal(fd):
+                with _raw_terminal(fd), _notices_to(notices):
                     session.loop()
             finally:
                 signals.armed = False
