@@ -557,9 +557,8 @@ def test_the_daemon_follows_only_a_fresh_leader_on_its_mission() -> None:
         leader(now)
         _sip(d, now + 0.07, *MISSION.robots[1].start)
         assert bus.states()[-1].mode == "track" and fake.commands()[-1][0] == "vel"
-        # States of another mission (or of a leader not running) do not count as fresh.
+        # States of another mission do not count as fresh.
         leader(now + 0.1, mission="other")
-        leader(now + 0.2, mode="estop")
         _sip(d, now + 0.17, *MISSION.robots[1].start)
         _sip(d, now + 0.27, *MISSION.robots[1].start)
         assert bus.states()[-1].mode == "track"
@@ -579,11 +578,24 @@ def test_the_daemon_follows_only_a_fresh_leader_on_its_mission() -> None:
         leader(now + 0.5)
         _sip(d, now + 0.57, *MISSION.robots[1].start)
         assert bus.states()[-1].mode == "track"
+        # A leader that says it cannot lead (link lost, motors off, stalled, e-stopped, or
+        # stopped): the follower stops at once, and resumes only on a newer running state.
+        for i, mode in enumerate(("lost", "motors-off", "stalled", "estop", "stopped")):
+            t = now + 0.6 + 0.2 * i
+            time.sleep(max(0.0, t - 0.5 - time.time()))  # SIP times stay within the skew
+            leader(t, mode=mode)
+            assert fake.commands()[-1] == ("stop",), mode
+            _sip(d, t + 0.07, *MISSION.robots[1].start)
+            assert bus.states()[-1].mode == "leader-lost", mode
+            leader(t + 0.1)
+            _sip(d, t + 0.17, *MISSION.robots[1].start)
+            assert bus.states()[-1].mode == "track", mode
+        assert any("reports lost" in e.text for e in bus.events())
         # The leader's token goes: the follower stops at once, not at its next SIP.
         bus.alive_handlers["r1"]("r1", False)  # type: ignore[operator]
         assert fake.commands()[-1] == ("stop",)
-        leader(now + 0.6)
-        _sip(d, now + 0.67, *MISSION.robots[1].start)
+        leader(now + 1.7)
+        _sip(d, now + 1.77, *MISSION.robots[1].start)
         assert bus.states()[-1].mode == "track"  # a state from it is the leader being back
     finally:
         d.close()

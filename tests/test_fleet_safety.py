@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import threading
 import time
+from pathlib import Path
 
 import numpy as np
 from fleet_helpers import MISSION, PARAMS, TEXT, control, make_daemon, sip
@@ -14,6 +15,7 @@ from hypothesis import strategies as st
 
 from p3dx import fleet as FL
 from p3dx.control.mission import MissionError
+from p3dx.paths import fixture
 
 NOW = 1.7e9
 
@@ -224,3 +226,86 @@ def test_a_role_builds_its_controller_once_and_a_tiny_t0_is_refused(monkeypatch)
     else:
         raise AssertionError("3.6 million samples accepted")
     assert time.perf_counter() - started < 1.0 and len(built) == 1
+
+
+# ---------------------------------------------------------------------------------------------
+# 9.3: a leader whose robot link dropped says so; its followers stop on it
+
+
+def test_a_leader_whose_link_was_severed_stops_its_followers(tmp_path) -> None:
+    import dataclasses
+    import math
+
+    from p3dx.emulator import RobotSpec, Server, World
+    from p3dx.faults import Faults
+    from p3dx.fleet_run import axle_start
+    from p3dx.tools.bench_fleet import free_ports, mission_text
+    from p3dx.tools.daemon import Daemon
+
+    mission = dataclasses.replace(MISSION, robots=MISSION.robots[:2])
+    poses = [axle_start(r.start, PARAMS.a_m) for r in mission.robots]
+    world = World([RobotSpec(name="r1", pose=poses[0],
+                             faults=Faults(sever_at_s=4.0, sever_for_s=1.2)),
+                   RobotSpec(name="r2", pose=poses[1])])
+    server = Server(world, tcp_base=0)
+    t_sever = time.monotonic() + 4.0 - server.now()  # the emulator's times are its own
+    thread = threading.Thread(target=server.serve_forever, daemon=True)
+    thread.start()
+    zports = free_ports(3)
+    eps = [f"tcp/127.0.0.1:{p}" for p in zports]
+    daemons: list[Daemon] = []
+    seen: dict[str, list[FL.StateMsg]] = {"r1": [], "r2": []}
+    observer = None
+    try:
+        for i, name in enumerate(("r1", "r2")):
+            x, y, yaw = poses[i]
+            cfg = FL.parse_daemon_config({
+                "fleet": "sever", "robot": name,
+                "url": f"socket://127.0.0.1:{server.endpoints[i].tcp[1]}",
+                "pose": {"x_m": x, "y_m": y, "yaw_deg": math.degrees(yaw)},
+                "zenoh": {"listen": [eps[i]], "connect": eps[:i]}})
+            d = Daemon(cfg)
+            d.start()
+            daemons.append(d)
+        observer = FL.Bus("sever", FL.BusConfig((eps[2],), tuple(eps[:2])))
+        observer.subscribe("p3dx/sever/*/state",
+                           lambda p, k, t: seen[FL.robot_of_key(k)].append(FL.decode(p)))
+        import yaml
+
+        data = yaml.safe_load(mission_text(Path(fixture("missions", "exp-line.yaml")), 12.0))
+        data["robots"] = data["robots"][:2]
+        data["formation"][0]["shape"] = {"column": {"spacing_m": 1.0}}
+        now = time.time()
+        start = FL.StartMsg("cli", now, 1, "sev-1", now + 0.5, yaml.safe_dump(data))
+        deadline = time.monotonic() + 5.0
+        while not all(s and s[-1].mission == "sev-1" for s in seen.values()):
+            observer.publish(FL.mission_key("sever"), FL.encode(start))
+            time.sleep(0.1)
+            assert time.monotonic() < deadline, "the daemons never took the mission"
+        while time.monotonic() < t_sever + 3.0:
+            time.sleep(0.1)
+        wall_sever = time.time() - (time.monotonic() - t_sever)
+        before = [s.mode for s in seen["r1"] if s.t < wall_sever]
+        assert "track" in before, ("the mission did not run before the sever", before)
+        after = [s for s in seen["r1"] if s.t >= wall_sever]
+        # The leader never reports track again: lost (at the Lost event, 0.75 s in), then
+        # stopped with the reason once the link is back (its motors are off).
+        assert "track" not in {s.mode for s in after}, [s.mode for s in after]
+        assert after and after[-1].mode == "stopped", [s.mode for s in after]
+        assert "link lost" in (after[-1].error or ""), after[-1].error
+        assert any(s.mode == "lost" for s in after)
+        # The follower stopped on it and stays stopped: zero commands, at rest.
+        t_lost = next(s.t for s in after if s.mode in ("lost", "stopped"))
+        follower = [s for s in seen["r2"] if s.t > t_lost + 0.3]
+        assert follower and {s.mode for s in follower} == {"leader-lost"}, \
+            {s.mode for s in follower}
+        assert all(s.cmd == (0.0, 0.0) for s in follower)
+        assert abs(world.true_states()[1][3]) < 0.02
+    finally:
+        if observer is not None:
+            observer.close()
+        for d in daemons:
+            d.close()
+        server.stop()
+        thread.join(2.0)
+        server.close()

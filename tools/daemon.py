@@ -32,6 +32,12 @@ from p3dx.tools.cli import ToolError
 log = logging.getLogger("p3dx.daemon")
 
 _RUNNING_MODES = ("waiting", "track", "posture")
+#: what the robot itself says, checked on every SIP of a running mission: each ends this
+#: robot's part (stopped, never re-enabled by the daemon) and is the mode its state reports,
+#: so that followers stop on a leader that cannot move
+_ROBOT_FAULTS = ("lost", "motors-off", "stalled", "estop")
+#: motors may read off in the SIPs just after ENABLE 1 (s)
+_ENABLE_GRACE_S = 0.5
 #: how many cancelled mission ids a daemon remembers (re-sent copies of their starts refused)
 _MAX_CANCELLED = 256
 
@@ -88,6 +94,11 @@ class Daemon:
         self._cancelled: OrderedDict[str, str] = OrderedDict()
         self.leader: _Leader | None = None
         self.last_cmd = (0.0, 0.0)
+        #: why this robot's part of the mission ended on its own (link, motors, stall,
+        #: e-stop button); reported in the state's error until the next start
+        self.fault: str | None = None
+        self._installed_mono = 0.0
+        self._last_own: Any = None
         self.last_k: int | None = None
         self.last_err: float | None = None
         self._seq = 0
@@ -225,18 +236,24 @@ class Daemon:
             self.event("error", "control step failed; robot stopped (see the daemon's log)")
 
     def _on_sip(self, st: Any) -> None:
-        from p3dx import fleet as FL
         from p3dx.fleet_run import offset_state
 
         wall_offset = time.time() - time.monotonic()
         t_sip = st.t + wall_offset
         self._last_sip_wall = t_sip
         own = offset_state(st, self._a)
+        self._last_own = own
         decision = None
         leader_name = None
         t_use = None
+        fault = None
         with self._lock:
             role = self.role
+            if role is not None and not self.estopped and self.mode not in ("waiting",):
+                fault = self._robot_fault(st)
+                if fault is not None:
+                    self._abort(*fault)
+                    role = None
             if role is not None and not self.estopped:
                 aligned = None
                 if not role.is_leader and self.leader is not None:
@@ -258,19 +275,47 @@ class Daemon:
                 mode_changed = (was, self.mode)
             else:
                 mode_changed = (self.mode, self.mode)
+        if fault is not None:
+            self.event("error", fault[1])
         t_cmd = self.robot.last_tx_time if decision and decision.command else None
         # The state goes out right after the command: the followers get it at once.
+        msg = self._publish_state(t_sip, own, st.battery_v)
+        self._after_step(msg, decision, st, t_cmd, t_use, mode_changed, leader_name)
+
+    def _publish_state(self, t_sip: float, own: Any, battery_v: float | None) -> Any:
+        from p3dx import fleet as FL
+
         self._seq += 1
+        role = self.role
         msg = FL.StateMsg(
             sender=self.name, t=time.time(), seq=self._seq, t_sip=t_sip, state=own,
             a_m=self._a, mode=self.mode, cmd=self.last_cmd,
             mission=self.mission_id, k=self.last_k,
-            t_s=None if self.role is None else t_sip - self.role.start_t, err_m=self.last_err,
-            rejected=self.counters.total_rejected, error=self.counters.last_error,
-            battery_v=st.battery_v)
-        payload = FL.encode(msg)
-        self.bus.publish(FL.state_key(self.cfg.fleet, self.name), payload)
-        self._after_step(msg, decision, st, t_cmd, t_use, mode_changed, leader_name)
+            t_s=None if role is None else t_sip - role.start_t, err_m=self.last_err,
+            rejected=self.counters.total_rejected,
+            error=(self.fault or self.counters.last_error or "")[:FL.MAX_TEXT] or None,
+            battery_v=battery_v)
+        self.bus.publish(FL.state_key(self.cfg.fleet, self.name), FL.encode(msg))
+        return msg
+
+    def _robot_fault(self, st: Any) -> tuple[str, str] | None:
+        """The robot's own reason it cannot run the mission, from this SIP."""
+        if getattr(st, "estop", False):
+            return "estop", "the robot's e-stop is pressed"
+        if getattr(st, "stall_left", False) or getattr(st, "stall_right", False):
+            return "stalled", "the robot's motors stalled (blocked?)"
+        if not getattr(st, "motors_enabled", True) \
+                and time.monotonic() - self._installed_mono > _ENABLE_GRACE_S:
+            return "motors-off", "the robot's motors are off (motor button, or the firmware)"
+        return None
+
+    def _abort(self, mode: str, why: str) -> None:
+        """End this robot's part of the mission on a robot fault (lock held): stop, say why."""
+        self.role = None
+        self.mode = mode
+        self.last_cmd = (0.0, 0.0)
+        self.fault = f"mission {self.mission_id}: {why}; this robot stopped"
+        self.robot.stop()
 
     def _after_step(self, msg: Any, decision: Any, st: Any, t_cmd: float | None,
                     t_use: float | None, mode_changed: tuple[str, str],
@@ -322,9 +367,24 @@ class Daemon:
         from p3dx.driver import CommandTimeout, Lost, Reconnected
 
         if isinstance(ev, Lost):
-            self.event("warning", f"robot link lost: {ev.reason}")
+            with self._lock:
+                running = self.role is not None
+                if running:
+                    self._abort("lost", f"robot link lost ({ev.reason})")
+                else:
+                    self.mode = "lost"
+            if running:
+                self.event("error", self.fault or "robot link lost")
+            else:
+                self.event("warning", f"robot link lost: {ev.reason}")
+            # No SIP comes while the link is down: say so now, from the last state known.
+            if self._last_own is not None and self._last_sip_wall is not None:
+                self._publish_state(self._last_sip_wall, self._last_own, None)
         elif isinstance(ev, Reconnected):
-            self.event("info", "robot link back")
+            with self._lock:
+                if self.mode == "lost":
+                    self.mode = "stopped"  # motors off after a reconnection: not running
+            self.event("info", "robot link back (motors off; start a new mission)")
         elif isinstance(ev, CommandTimeout):
             pass  # the driver's own safety stop while idle: expected between missions
 
@@ -426,9 +486,25 @@ class Daemon:
             return
         # Only a leader running this mission gives usable state; anything else ages out and
         # the follower stops (a leader stopped, e-stopped or on another mission).
-        if msg.mission != self.mission_id or msg.mode not in _RUNNING_MODES:
+        if msg.mission != self.mission_id:
+            return
+        if msg.mode not in _RUNNING_MODES:
+            if msg.mode in _ROBOT_FAULTS + ("stopped", "done", "idle"):
+                self._leader_cannot_lead(leader, msg.mode, msg.error)
             return
         leader.tracker.update(FL.LeaderSample(msg.t_sip, msg.state, msg.a_m, msg.t, t_rx))
+
+    def _leader_cannot_lead(self, leader: _Leader, mode: str, error: str | None) -> None:
+        """The leader says it is not running the mission (its link dropped, its motors are
+        off, it stalled or is e-stopped …): stop now, as for a leader gone."""
+        first = leader.tracker.invalidate()
+        with self._lock:
+            if self.role is not None and not self.role.is_leader and not self.estopped:
+                self.robot.stop()
+                self.last_cmd = (0.0, 0.0)
+        if first:
+            self.event("warning", f"leader {leader.name} reports {mode}"
+                                  + (f" ({error[:200]})" if error else "") + "; stopped")
 
     def _on_leader_alive(self, robot: str, alive: bool) -> None:
         leader = self.leader
@@ -548,6 +624,8 @@ class Daemon:
             # No fleet frame of its own: the robot stands at its start in this mission.
             robot.reset_odometry(axle_start(mission.robots[index].start, self._a))
         robot.enable_motors()
+        self._installed_mono = time.monotonic()
+        self.fault = None
         self.role = role
         self.mission_id = mission_id
         self.mission_data = data

@@ -31,7 +31,7 @@ ID_RE = re.compile(r"[A-Za-z0-9_\-.:]{1,128}")
 MESSAGE_TYPES = ("state", "event", "start", "stop", "estop", "formation")
 #: what a daemon is doing (the ``mode`` of its state)
 MODES = ("idle", "waiting", "track", "posture", "leader-lost", "done", "stopped", "estop",
-         "lost")
+         "lost", "motors-off", "stalled")
 
 # Physical bounds a state from the network must respect (a P3-DX does 1.2 m/s, 5.2 rad/s).
 _POS_MAX_M = 1.0e5

@@ -79,6 +79,7 @@ class LeaderTracker:
         self._lock = threading.Lock()
         self.latest: LeaderSample | None = None
         self.alive = True
+        self.usable = True
         self.received = 0
 
     def update(self, sample: LeaderSample) -> bool:
@@ -86,10 +87,19 @@ class LeaderTracker:
             if self.latest is not None and sample.t_sip <= self.latest.t_sip:
                 return False
             self.latest = sample
+            self.usable = True
             self.received += 1
             # A state arriving is the leader being there, whatever the token said.
             self.alive = True
             return True
+
+    def invalidate(self) -> bool:
+        """The leader said it cannot lead: its latest state is not to be used (a state
+        newer than it, from a leader running again, is). True if it held one."""
+        with self._lock:
+            had = self.latest is not None and self.usable
+            self.usable = False
+            return had
 
     def set_alive(self, alive: bool) -> None:
         with self._lock:
@@ -98,7 +108,7 @@ class LeaderTracker:
     def aligned(self, t: float) -> Aligned | None:
         """The leader's state extrapolated to wall time ``t``, or None when stale."""
         with self._lock:
-            sample, alive = self.latest, self.alive
+            sample, alive = self.latest, self.alive and self.usable
         if sample is None or not alive:
             return None
         age = t - sample.t_sip
