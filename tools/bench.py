@@ -22,6 +22,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("name", choices=sorted(BENCHES), help="which benchmark")
     p.add_argument("--quick", action="store_true", help="fewer repetitions (smoke run)")
     p.add_argument("--json", action="store_true", help="print the figures as one JSON object")
+    p.add_argument("--baud", type=int, choices=(9600, 38400),
+                   help="driver: serial line rate (9600: no HOSTBAUD; 38400: HOSTBAUD, the "
+                        "default)")
+    p.add_argument("--usb-latency-ms", type=float, metavar="MS",
+                   help="driver: a USB adapter's latency timer on the emulated robots")
 
 
 def run(args: argparse.Namespace) -> int:

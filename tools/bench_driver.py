@@ -6,6 +6,13 @@ every fresh SIP gives a new velocity, whose bytes go out at once. Latency is fro
 arrival (the read that brought its last byte returned) to the write of the command returning.
 CPU is this process's user + system time over the measuring window, as a share of one core.
 Goals: p99 <= 2 ms, CPU < 5 % of one core for the three robots.
+
+The ptys carry the bytes at the baud in force (``--baud 9600``: the driver stays there;
+``--baud 38400``, the default: it switches with HOSTBAUD), optionally through a USB adapter's
+latency timer (``--usb-latency-ms``). The loop as the robot sees it is measured by the
+emulator: from the moment a SIP's first byte goes on the wire to the moment the last byte of
+the driver's answer has arrived, beside its physical floor (the SIP's and the answer's wire
+time at that baud).
 """
 
 from __future__ import annotations
@@ -14,6 +21,7 @@ import argparse
 import json
 import os
 import resource
+import signal
 import statistics
 import subprocess
 import sys
@@ -38,10 +46,11 @@ def _cpu_s() -> float:
     return ru.ru_utime + ru.ru_stime
 
 
-def _start_emulator(prefix: str) -> subprocess.Popen[str]:
+def _start_emulator(prefix: str, stats: str, usb_ms: float | None) -> subprocess.Popen[str]:
+    extra = ["--usb-latency-ms", f"{usb_ms:g}"] if usb_ms else []
     proc = subprocess.Popen(
         [sys.executable, "-m", "p3dx", "emulate", "--robots", str(ROBOTS), "--no-tcp",
-         "--pty", prefix],
+         "--pty", prefix, "--loop-stats", stats, *extra],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     assert proc.stdout is not None
     deadline = time.monotonic() + 10.0
@@ -55,13 +64,37 @@ def _start_emulator(prefix: str) -> subprocess.Popen[str]:
     raise ToolError(f"the emulator did not start: {err.strip() or 'no ready line'}")
 
 
+def _wire_figures(path: Path, cycles: int) -> dict[str, float]:
+    """The emulator's view of the loops: the last ``cycles`` of each robot before the end
+    (leaving out the handshake and the close)."""
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError) as exc:
+        raise ToolError(f"the emulator wrote no loop stats ({exc})") from None
+    lat, floor = [], []
+    for r in data["robots"]:
+        lat += r["latency_s"][-cycles - 3:-3]
+        floor += r["floor_s"][-cycles - 3:-3]
+    if not lat:
+        raise ToolError("the emulator saw no answered SIP")
+    return {"wire_p50_ms": round(1000 * statistics.median(lat), 2),
+            "wire_p99_ms": round(1000 * _percentile(lat, 99), 2),
+            "wire_floor_ms": round(1000 * statistics.median(floor), 2),
+            "wire_cycles": len(lat)}
+
+
 def run(args: argparse.Namespace) -> int:
     from p3dx.driver import Robot
 
     cycles = 60 if args.quick else 400  # per robot; 3 robots: >= 1,200 cycles in all
+    baud = getattr(args, "baud", None) or 38400
+    usb_ms = getattr(args, "usb_latency_ms", None)
+    if usb_ms is not None and not 0.0 <= usb_ms <= 255.0:
+        raise ToolError(f"--usb-latency-ms: expected a timer period in [0, 255] ms, got {usb_ms:g}")
     with tempfile.TemporaryDirectory(prefix="p3dx-bench-") as tmp:
         prefix = str(Path(tmp) / "robot")
-        emulator = _start_emulator(prefix)
+        stats_path = Path(tmp) / "loops.json"
+        emulator = _start_emulator(prefix, str(stats_path), usb_ms)
         robots: list[Robot] = []
         try:
             latencies: list[list[float]] = [[] for _ in range(ROBOTS)]
@@ -88,7 +121,8 @@ def run(args: argparse.Namespace) -> int:
                 return on_state
 
             for i in range(ROBOTS):
-                robot = Robot.connect(f"{prefix}{i}", timeout=10.0, name=f"robot{i + 1}")
+                robot = Robot.connect(f"{prefix}{i}", timeout=10.0, name=f"robot{i + 1}",
+                                      switch_to_baud=0 if baud == 9600 else baud)
                 robots.append(robot)
                 robot.on_state(controller(i, robot))
                 robot.enable_motors()
@@ -99,14 +133,16 @@ def run(args: argparse.Namespace) -> int:
                 raise ToolError(f"only {sum(len(x) for x in latencies)} cycles measured")
             cpu1, wall1 = _cpu_s(), time.monotonic()
             counters = [r.counters() for r in robots]
+            bauds = [r.baud for r in robots]
         finally:
             for robot in robots:
                 robot.close()
-            emulator.terminate()
+            emulator.send_signal(signal.SIGTERM)  # it writes the loop stats on the way out
             try:
                 emulator.wait(5.0)
             except subprocess.TimeoutExpired:
                 emulator.kill()
+        wire = _wire_figures(stats_path, cycles)
     pooled = [x * 1000.0 for lat in latencies for x in lat]
     figures = {
         "robots": ROBOTS,
@@ -119,6 +155,10 @@ def run(args: argparse.Namespace) -> int:
         "links_lost": sum(c["lost"] for c in counters),
         "command_timeouts": sum(c["command_timeouts"] for c in counters),
         "cpus": os.cpu_count(),
+        "baud": baud,
+        "bauds_in_force": bauds,
+        "usb_latency_ms": usb_ms or 0.0,
+        **wire,
         "goal_latency_p99_ms": 2.0,
         "goal_cpu_percent": 5.0,
     }
@@ -132,7 +172,11 @@ def run(args: argparse.Namespace) -> int:
               f"   (goal p99 <= 2 ms)")
         print(f"  CPU  {figures['cpu_percent_of_one_core']:.2f} % of one core for "
               f"{ROBOTS} robots   (goal < 5 %)")
+        usb = f", USB adapter {usb_ms:g} ms" if usb_ms else ""
+        print(f"  on the wire at {baud} baud{usb}: SIP first byte -> command last byte  "
+              f"p50 {figures['wire_p50_ms']:.1f} ms   p99 {figures['wire_p99_ms']:.1f} ms   "
+              f"(physical floor {figures['wire_floor_ms']:.1f} ms: both wire times)")
         if figures["links_lost"] or figures["command_timeouts"]:
-            print(f"  links lost {figures['sips_lost']}, command timeouts "
+            print(f"  links lost {figures['links_lost']}, command timeouts "
                   f"{figures['command_timeouts']}")
     return 0

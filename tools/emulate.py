@@ -5,11 +5,18 @@ SIGTERM; on exit the pty links are removed. On stderr it says when a client conn
 (opens a session) and leaves (closes it, or falls silent: the watchdog stops the robot).
 Serving is always in real time (``--realtime`` is accepted for symmetry with ``p3dx run``;
 lock-step worlds are a library API, `p3dx.emulator.World`).
+
+Ptys carry the bytes at the baud in force, ten bits a byte, both ways (``--no-pacing``: all at
+once); TCP links are unpaced unless ``--pace BAUD``. ``--usb-latency-ms`` adds a USB serial
+adapter's latency timer to every robot. ``--loop-stats FILE`` writes, on exit, each client's
+loop as the robots saw it: from a SIP's first byte on the wire to the last byte of the
+client's answer, beside the physical floor (both wire times).
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import math
 import signal
 import sys
@@ -50,6 +57,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--name", default=None,
                    help="robot name in SYNC2 and CONFIG (default robot1, robot2, ...)")
     p.add_argument("--seed", type=int, default=0, help="seed for the fault and noise generators")
+    p.add_argument("--pace", type=int, metavar="BAUD",
+                   help="carry TCP links at this baud too (default: unpaced, like MobileSim)")
+    p.add_argument("--no-pacing", action="store_true",
+                   help="ptys deliver bytes at once instead of at the baud in force")
+    p.add_argument("--usb-latency-ms", type=float, metavar="MS",
+                   help="a USB serial adapter's latency timer on every robot, both directions "
+                        "(FTDI: 16 by default, 1 with low_latency)")
+    p.add_argument("--loop-stats", metavar="FILE.json",
+                   help="on exit, write each client's SIP -> answer times as the robots saw them")
     p.add_argument("--realtime", action="store_true",
                    help="run on the wall clock (the only serving mode; accepted for symmetry)")
 
@@ -58,6 +74,7 @@ def _build_world(args: argparse.Namespace) -> Any:
     from dataclasses import replace
 
     from p3dx.emulator import World, WorldError, default_robots, load_world
+    from p3dx.firmware import BAUDS
 
     try:
         if args.world:
@@ -83,7 +100,17 @@ def _build_world(args: argparse.Namespace) -> Any:
         if args.name:
             robots = [replace(r, name=args.name if len(robots) == 1 else f"{args.name}{i + 1}")
                       for i, r in enumerate(robots)]
-        return World(robots, walls=walls, seed=args.seed)
+        ms = getattr(args, "usb_latency_ms", None)
+        if ms is not None:
+            if not 0.0 <= ms <= 255.0:
+                raise ToolError(f"--usb-latency-ms: expected a timer period in [0, 255] ms, "
+                                f"got {ms:g}")
+            robots = [replace(r, faults=replace(r.faults, usb_latency_ms=ms)) for r in robots]
+        pace = getattr(args, "pace", None)
+        if pace is not None and pace not in BAUDS:
+            raise ToolError(f"--pace: expected one of {', '.join(map(str, BAUDS))}, got {pace}")
+        return World(robots, walls=walls, seed=args.seed, pace_tcp=pace,
+                     pacing=not getattr(args, "no_pacing", False))
     except WorldError as exc:
         raise ToolError(str(exc)) from None
 
@@ -165,5 +192,19 @@ def run(args: argparse.Namespace) -> int:
         server.close()
         for sig, handler in previous.items():
             signal.signal(sig, handler)
+    if getattr(args, "loop_stats", None):
+        write_loop_stats(world, args.loop_stats)
     print("stopped", file=sys.stderr)
     return 0
+
+
+def write_loop_stats(world: Any, path: str) -> None:
+    robots = [{"name": name, "sip_start_s": [lt.t for lt in loops],
+               "latency_s": [lt.latency_s for lt in loops],
+               "floor_s": [lt.floor_s for lt in loops]}
+              for name, loops in zip(world.names, world.loop_times, strict=True)]
+    try:
+        with open(path, "w", encoding="utf-8") as f:
+            json.dump({"robots": robots}, f)
+    except OSError as exc:
+        raise ToolError(f"--loop-stats {path}: cannot write: {exc.strerror or exc}") from None
