@@ -28,6 +28,7 @@ import errno
 import logging
 import os
 import queue
+import re
 import select
 import signal
 import threading
@@ -59,7 +60,7 @@ from p3dx.driver import (
 )
 from p3dx.params import RobotParams, load_params
 
-__all__ = ["Robot", "open_port"]
+__all__ = ["Robot", "open_port", "set_low_latency"]
 
 log = logging.getLogger("p3dx.driver")
 
@@ -102,6 +103,24 @@ def open_port(url: str, baud: int) -> serial.SerialBase:
     except (serial.SerialException, OSError, ValueError) as exc:
         raise ConnectError(_open_error(url, exc)) from exc
     return port
+
+
+def set_low_latency(port: serial.SerialBase, url: str) -> str:
+    """Ask a serial device's kernel driver for low latency, where the platform allows: on Linux
+    the ASYNC_LOW_LATENCY flag, which makes an FTDI adapter's latency timer 1 ms instead of its
+    16 ms default (every SIP would otherwise wait up to 16 ms in the adapter). Returns "on" or
+    why not; never fails the connection (a pty or a plain UART has no such setting)."""
+    if not _is_device(url):
+        return "n/a (not a serial device)"
+    setter = getattr(port, "set_low_latency_mode", None)
+    if setter is None:
+        return "not available on this platform"
+    try:
+        setter(True)
+    except (ValueError, OSError, serial.SerialException) as exc:
+        reason = re.sub(r"^.*?(\[Errno \d+\] )", "", str(exc))  # pyserial wraps the OSError
+        return f"not available ({reason})"
+    return "on"
 
 
 class _Listener:
@@ -300,6 +319,8 @@ class Robot:
             port.timeout = 0.02
         self._port = port
         self._port_baud = port.baudrate
+        #: the serial device's low-latency flag: "on", or why not (see `set_low_latency`)
+        self.low_latency = set_low_latency(port, self.url)
 
     # -- properties ------------------------------------------------------------------------
 

@@ -253,3 +253,32 @@ def test_pty_round_trip_is_never_faster_than_the_wire(tmp_path) -> None:
             os.close(fd)
             server.stop()
             thread.join(2.0)
+
+
+def test_driver_asks_for_low_latency_and_info_reports_it(tmp_path, capsys) -> None:
+    # A pty has no ASYNC_LOW_LATENCY flag: the driver asks (the ioctl is refused), says why,
+    # and connects all the same; a TCP link has no such thing. `p3dx info` reports it.
+    import argparse
+    import json
+
+    from p3dx.link import Robot
+    from p3dx.tools import info
+
+    world = World(1)
+    with Server(world, tcp_base=0, pty_prefix=str(tmp_path / "r")) as server:
+        thread = threading.Thread(target=server.serve_forever, daemon=True)
+        thread.start()
+        try:
+            link = server.endpoints[0].pty_link or ""
+            args = argparse.Namespace(url=link, json=True, params=None, baud=None,
+                                      timeout=10.0, sips=1)
+            assert info.run(args) == 0
+            report = json.loads(capsys.readouterr().out)
+            assert report["low_latency"] == "not available (Inappropriate ioctl for device)"
+            assert report["baud"] == 38400
+            host, port = server.endpoints[0].tcp  # type: ignore[misc]
+            with Robot.connect(f"socket://{host}:{port}", command_timeout=None) as robot:
+                assert robot.low_latency.startswith("n/a")
+        finally:
+            server.stop()
+            thread.join(2.0)

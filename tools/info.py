@@ -41,6 +41,7 @@ def _report(robot: Any, url: str) -> dict[str, Any]:
         "type": ident.robot_type,
         "subtype": ident.subtype,
         "baud": robot.baud if robot.core.serial else None,
+        "low_latency": robot.low_latency,
         "params": params.model if params is not None else None,
         "config": None if config is None else {
             k: v for k, v in P.packet_fields(config).items() if k != "extra"},
@@ -80,6 +81,7 @@ def _print_text(r: dict[str, Any]) -> None:
     baud = f", {r['baud']} baud" if r["baud"] else ""
     print(f"robot     {r['name']} ({r['type']} {r['subtype']}) at {r['url']}{baud}")
     print(f"params    {r['params']}")
+    print(f"latency   low-latency flag {r['low_latency']}")
     cfg = r["config"]
     if cfg is None:
         print("config    none (the robot did not answer CONFIG)")
