@@ -367,7 +367,11 @@ def run_mission(mission: Mission, fleet: Fleet, *,
     record = RunRecord(t=t, moving=np.asarray(ref.moving), ref_psi=np.asarray(ref.psi),
                        **{k: np.array(v) for k, v in cols.items()})
     assert record.xy.shape == (total, n, 2)
-    return MissionRun(record, list(fleet.names))
+    # What the controller's latency estimator made of the loop (SIP transport, computing,
+    # command transport), seconds per robot: None when the law does not estimate it.
+    est = ctl.latency
+    delay = None if est is None else (est.delay * mission.t0_s).tolist()
+    return MissionRun(record, list(fleet.names), info={"loop_latency_s": delay})
 
 
 __all__ = ["Cycle", "Fleet", "FleetError", "LockstepFleet", "MissionRun", "ThreadedFleet",

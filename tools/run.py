@@ -355,6 +355,11 @@ def print_table(mission: Mission, metrics: dict[str, Any], kind: str, info: dict
         ratio = f", {paper / ss:.0f} times smaller" if ss else ""
         print(f"  paper: largest |ex|, |ey| after convergence < {paper:g} mm; "
               f"here {_fmt(ss)} mm{ratio}", file=out)
+    delay = info.get("loop_latency_s")
+    if delay is not None:
+        print("  loop latency as the controller estimates it (ms): "
+              + "  ".join(f"{n} {1000 * d:.0f}" for n, d in zip(metrics["robots"], delay,
+                                                                 strict=False)), file=out)
     if info.get("misses"):
         print(f"  {info['misses']} control steps ran without a fresh SIP from every robot",
               file=out)
@@ -375,6 +380,7 @@ def run(args: argparse.Namespace) -> int:
     metrics = mission_metrics(mission, mission_run.record, mission_run.names)
     metrics["backend"] = kind
     metrics["law"] = mission.controller.law
+    metrics["loop_latency_s"] = mission_run.info.get("loop_latency_s")
     if args.json:
         print(json.dumps(metrics, default=float))
     else:
