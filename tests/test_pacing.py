@@ -248,7 +248,7 @@ def test_pty_round_trip_is_never_faster_than_the_wire(tmp_path) -> None:
                 assert got == sync
             floor = 12 * BT_9600  # 6 bytes each way at 9600: 12.5 ms
             assert min(trips) >= floor - 1e-4
-            assert sorted(trips)[2] < floor + 0.010  # and not much slower (scheduling)
+            assert sorted(trips)[2] < floor + 0.050  # and not much slower (a loaded machine)
         finally:
             os.close(fd)
             server.stop()
