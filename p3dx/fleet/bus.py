@@ -32,7 +32,12 @@ class Bus:
         self._z = zenoh
         self.fleet = fleet
         self.config = config
-        self.session = zenoh.open(zenoh.Config.from_json5(json.dumps(zenoh_config(config))))
+        conf = zenoh_config(config, fleet)  # refuses exposure without security
+        if config.security is not None:
+            # Zenoh reports its TLS and access-control decisions only in its own log:
+            # RUST_LOG=... (see p3dx.fleet.security.ACL_TRACE) shows them on stderr.
+            zenoh.try_init_log_from_env()
+        self.session = zenoh.open(zenoh.Config.from_json5(json.dumps(conf)))
         self._entities: list[Any] = []
         self._publishers: dict[str, Any] = {}
         self._lock = threading.Lock()

@@ -3,6 +3,7 @@ Zenoh configuration they give."""
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import re
 from collections.abc import Sequence
@@ -11,6 +12,8 @@ from pathlib import Path
 from typing import Any
 
 from p3dx.fleet.messages import NAME_RE
+from p3dx.fleet.security import SecurityConfig, SecurityError, check_exposure, parse_security
+from p3dx.fleet.security import zenoh_security as _zenoh_security
 
 # ---------------------------------------------------------------------------------------------
 # Configuration
@@ -32,6 +35,8 @@ class BusConfig:
     connect: tuple[str, ...] = ()
     mode: str = "peer"
     multicast_scouting: bool = False
+    #: mutual TLS and access control (`p3dx.fleet.security`); None: loopback only
+    security: SecurityConfig | None = None
 
 
 @dataclass(frozen=True)
@@ -132,7 +137,28 @@ def parse_bus_config(data: Any, source: str, where: str = "zenoh",
 
 
 DEFAULT_LISTEN = ("tcp/127.0.0.1:7447",)
-_DAEMON_KEYS = {"fleet", "robot", "url", "params", "pose", "log", "zenoh", "limits", "safety"}
+_DAEMON_KEYS = {"fleet", "robot", "url", "params", "pose", "log", "zenoh", "limits", "safety",
+                "security"}
+
+
+def with_security(bus: BusConfig, data: Any, source: str, base_dir: Path | None,
+                  identity: str | None = None) -> BusConfig:
+    """``bus`` with the ``security:`` section ``data`` (None: none), checked against the
+    endpoints: anything not loopback needs security (`check_exposure`). ``identity``: the
+    name the certificate must carry (a daemon's robot)."""
+    try:
+        sec = None if data is None else parse_security(data, source, base_dir)
+        if sec is not None and identity is not None:
+            if sec.identity != identity:
+                raise SecurityError(f"{source}: security.certificate: {sec.certificate} is "
+                                    f"{sec.identity!r}'s, this is robot {identity!r}")
+            if identity not in sec.robots:
+                raise SecurityError(f"{source}: security.robots: robot {identity!r} is not "
+                                    "in the list")
+        check_exposure(bus.listen, bus.connect, bus.multicast_scouting, bus.mode, sec, source)
+    except SecurityError as exc:
+        raise ConfigError(str(exc)) from None
+    return dataclasses.replace(bus, security=sec)
 
 
 def parse_daemon_config(data: Any, source: str = "<config>",
@@ -172,9 +198,10 @@ def parse_daemon_config(data: Any, source: str = "<config>",
     safety = _mapping(d.get("safety") or {}, source, "safety",
                       {"leader_timeout_cycles", "max_start_ahead_s", "max_mission_s",
                        "max_clock_skew_s"})
+    bus = with_security(parse_bus_config(d.get("zenoh"), source, "zenoh", DEFAULT_LISTEN),
+                        d.get("security"), source, base, identity=robot)
     return DaemonConfig(
-        fleet=fleet, robot=robot, url=url,
-        bus=parse_bus_config(d.get("zenoh"), source, "zenoh", DEFAULT_LISTEN),
+        fleet=fleet, robot=robot, url=url, bus=bus,
         params=path("params"), pose=pose, log=path("log"),
         v_max_mps=_cfg_number(lim, "v_max_mps", source, "limits.", None, 1e-3, 10),
         w_max_radps=None if w_max is None else math.radians(w_max),
@@ -196,10 +223,21 @@ def load_daemon_config(path: str | Path) -> DaemonConfig:
     return parse_daemon_config(data, str(p), p.parent)
 
 
-def zenoh_config(bus: BusConfig) -> dict[str, Any]:
+def zenoh_config(bus: BusConfig, fleet: str | None = None) -> dict[str, Any]:
     """The Zenoh configuration (as JSON) of a `BusConfig`: explicit endpoints, multicast
     scouting as configured, gossip on (peers learn each other's endpoints from those they
-    reach), quick connect retries (a daemon may start before the one it connects to)."""
+    reach), quick connect retries (a daemon may start before the one it connects to); with
+    security, mutual TLS and the access control of ``fleet`` (`p3dx.fleet.security`)."""
+    try:
+        check_exposure(bus.listen, bus.connect, bus.multicast_scouting, bus.mode, bus.security,
+                       "zenoh")
+    except SecurityError as exc:
+        raise ConfigError(str(exc)) from None
+    extra: dict[str, Any] = {}
+    if bus.security is not None:
+        if fleet is None:
+            raise ValueError("zenoh_config: a secured bus needs the fleet name")
+        extra = _zenoh_security(bus.security, fleet)
     return {
         "mode": bus.mode,
         "listen": {"endpoints": list(bus.listen)},
@@ -208,4 +246,5 @@ def zenoh_config(bus: BusConfig) -> dict[str, Any]:
                               "period_increase_factor": 2}},
         "scouting": {"multicast": {"enabled": bus.multicast_scouting},
                      "gossip": {"enabled": True}},
+        **extra,
     }
