@@ -397,6 +397,7 @@ class Daemon:
             msg = FL.decode(payload, FL.MAX_CONTROL_BYTES)
             if isinstance(msg, FL.StateMsg | FL.EventMsg):
                 raise FL.MessageError("schema", f"a {msg.type} message on the mission key")
+            FL.authorize(self.cfg.bus.security, msg)  # an operator's, with security on
             FL.check_fresh(msg, t_rx, max_skew_s=self.cfg.max_clock_skew_s)
         except FL.MessageError as err:
             self._reject(err, key, len(payload))
@@ -478,6 +479,7 @@ class Daemon:
                 raise FL.MessageError("schema", f"a {msg.type} message on a state key")
             if msg.sender != FL.robot_of_key(key):
                 raise FL.MessageError("sender", f"state from {msg.sender} on {key}")
+            FL.authorize(self.cfg.bus.security, msg)  # a robot of the fleet's
             FL.check_fresh(msg, t_rx, max_skew_s=self.cfg.max_clock_skew_s)
             if msg.t_sip > t_rx + self.cfg.max_clock_skew_s:
                 raise FL.MessageError("clock", "leader state measured in the future")
@@ -717,6 +719,8 @@ def run(args: argparse.Namespace) -> int:
         print(f"robot {cfg.robot} of fleet {cfg.fleet} on {cfg.url}; zenoh {cfg.bus.mode}, "
               f"listen {', '.join(cfg.bus.listen) or '-'}, connect "
               f"{', '.join(cfg.bus.connect) or '-'}"
+              + (f"; TLS as {cfg.bus.security.identity}" if cfg.bus.security else
+                 "; no security (loopback)")
               + (f"; log {log_file}" if log_file else ""), flush=True)
         print("ready", flush=True)
         while not stop.wait(0.5):

@@ -79,9 +79,19 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="change S seconds from now (default 1)")
     f.add_argument("--blend", type=float, default=4.0, metavar="S",
                    help="blend to the new shape over S seconds (default 4)")
+    from p3dx.tools import fleet_keys
+
+    fleet_keys.add_arguments(sub.add_parser(
+        "keys", help="make a fleet CA and a certificate per robot and operator",
+        parents=[common]))
 
 
-def _sender() -> str:
+
+def _sender(bus: Any = None) -> str:
+    """Who this CLI is in its messages: with security its certificate's name (the daemons
+    obey only operators), else a name of this host and process."""
+    if bus is not None and bus.config.security is not None:
+        return str(bus.config.security.identity)
     host = "".join(c if c.isalnum() or c in "-_" else "-" for c in socket.gethostname())
     return f"cli-{host[:40]}-{os.getpid()}"
 
@@ -89,9 +99,11 @@ def _sender() -> str:
 def resolve(args: argparse.Namespace) -> tuple[str, Any]:
     """Fleet name and BusConfig from --config and the options."""
     from p3dx.fleet import BusConfig, ConfigError, parse_bus_config, parse_daemon_config
+    from p3dx.fleet.config import with_security
 
     fleet = None
     bus = BusConfig()
+    security, base = None, Path(".")
     if args.config:
         path = Path(args.config)
         try:
@@ -107,11 +119,12 @@ def resolve(args: argparse.Namespace) -> tuple[str, Any]:
                 bus = BusConfig((), d.bus.listen + d.bus.connect, "peer",
                                 d.bus.multicast_scouting)
             else:
-                if not isinstance(data, dict) or set(data) - {"fleet", "zenoh"}:
-                    raise ToolError(f"{path}: expected a mapping with fleet and zenoh "
-                                    "(or a daemon config)")
+                if not isinstance(data, dict) or set(data) - {"fleet", "zenoh", "security"}:
+                    raise ToolError(f"{path}: expected a mapping with fleet, zenoh and "
+                                    "security (or a daemon config)")
                 fleet = data.get("fleet")
                 bus = parse_bus_config(data.get("zenoh"), str(path))
+            security, base = data.get("security"), path.parent
         except ConfigError as exc:
             raise ToolError(str(exc)) from None
     fleet = args.fleet or fleet
@@ -129,8 +142,13 @@ def resolve(args: argparse.Namespace) -> tuple[str, Any]:
                                                                           "")) from None
     connect = extra_connect or bus.connect or ("tcp/127.0.0.1:7447",)
     listen = extra_listen or bus.listen
-    return fleet, BusConfig(tuple(listen), tuple(connect), "peer",
-                            args.scouting or bus.multicast_scouting)
+    try:
+        # Checked on what is used in the end: a --connect off loopback needs security too.
+        return fleet, with_security(BusConfig(tuple(listen), tuple(connect), "peer",
+                                              args.scouting or bus.multicast_scouting),
+                                    security, str(args.config or "--connect"), base)
+    except ConfigError as exc:
+        raise ToolError(str(exc)) from None
 
 
 class Watcher:
@@ -259,6 +277,7 @@ def _open(args: argparse.Namespace) -> tuple[Any, Watcher, str]:
     from p3dx.fleet import Bus
 
     fleet, bus_cfg = resolve(args)
+    _operator(bus_cfg, args.action)
     try:
         bus = Bus(fleet, bus_cfg)
     except Exception as exc:  # zenoh.ZError
@@ -292,13 +311,28 @@ def _watch(w: Watcher, names: list[str], until: float, mission_id: str | None) -
     return 0
 
 
+def _operator(bus_cfg: Any, action: str) -> None:
+    """With security, only an operator's certificate commands: say so before the daemons
+    ignore it."""
+    sec = bus_cfg.security
+    if action in ("start", "stop", "estop", "formation") and sec is not None \
+            and not sec.is_operator:
+        raise ToolError(f"{action}: this certificate is {sec.identity!r}'s, not an operator's "
+                        f"(security.operators: {', '.join(sec.operators)}): the fleet would "
+                        "refuse it")
+
+
 def run(args: argparse.Namespace) -> int:
+    if args.action == "keys":
+        from p3dx.tools import fleet_keys
+
+        return fleet_keys.run(args)
     if args.action == "start":
         return _start(args)
     bus, w, fleet = _open(args)
     FL = w.FL
     try:
-        sender = _sender()
+        sender = _sender(bus)
         if args.action in ("stop", "estop"):
             cls = FL.EStopMsg if args.action == "estop" else FL.StopMsg
             msg = cls(sender, time.time(), 1, reason=f"p3dx fleet {args.action}")
@@ -396,7 +430,7 @@ def _start(args: argparse.Namespace) -> int:
                             "--force starts anyway")
         start_t = time.time() + args.delay
         mission_id = f"{mission.name}-{int(start_t * 1000) % 10**9}"
-        msg = FL.StartMsg(_sender(), time.time(), 1, mission_id, start_t, text, path.name)
+        msg = FL.StartMsg(_sender(bus), time.time(), 1, mission_id, start_t, text, path.name)
         silent = w.send(msg, set(names) - missing, args.timeout)
         print(f"mission {mission_id} ({mission.name}, {mission.duration_s:g} s, robots "
               f"{', '.join(names)}) starts at {time.strftime('%H:%M:%S', time.localtime(start_t))}"
@@ -411,7 +445,8 @@ def _start(args: argparse.Namespace) -> int:
         try:
             return _watch(w, names, start_t + mission.duration_s + 5.0, mission_id)
         except KeyboardInterrupt:
-            stop = FL.StopMsg(_sender(), time.time(), 2, mission_id, "Ctrl-C in p3dx fleet start")
+            stop = FL.StopMsg(_sender(bus), time.time(), 2, mission_id,
+                              "Ctrl-C in p3dx fleet start")
             w.send(stop, set(names), 1.0)
             print("  stopped (Ctrl-C)")
             return 130

@@ -14,7 +14,9 @@ Pure parts (no Zenoh, no clock, no I/O), testable on their own:
   tracks the reference, a follower runs the decentralised law on its own state and the
   leader's (`p3dx.control.mission.pair_mission`); every command is clamped to the robot's
   limits whatever the mission says;
-* :class:`DaemonConfig` / :func:`load_daemon_config` and :class:`BusConfig`: the YAML.
+* :class:`DaemonConfig` / :func:`load_daemon_config` and :class:`BusConfig`: the YAML;
+* :class:`SecurityConfig` (`p3dx.fleet.security`): mutual TLS and access control, and
+  :func:`authorize`, the daemon's own check of who sent a message.
 
 The shell: :class:`Bus`, a Zenoh session with the fleet's key expressions
 (``p3dx/<fleet>/<robot>/state``, ``…/event``, ``…/alive`` liveliness tokens and
@@ -28,8 +30,8 @@ computers shows up as an alignment error of (offset x leader speed). States stam
 ``max_clock_skew_s`` in the receiver's future are rejected (a clock that is badly off).
 
 The package's modules: :mod:`~p3dx.fleet.messages`, :mod:`~p3dx.fleet.role`,
-:mod:`~p3dx.fleet.missions`, :mod:`~p3dx.fleet.config`, :mod:`~p3dx.fleet.bus`; their public
-names are re-exported here.
+:mod:`~p3dx.fleet.missions`, :mod:`~p3dx.fleet.config`, :mod:`~p3dx.fleet.security`,
+:mod:`~p3dx.fleet.bus`; their public names are re-exported here.
 """
 
 from p3dx.fleet.bus import Bus, Handler
@@ -84,8 +86,22 @@ from p3dx.fleet.role import (
     clamp_command,
     extrapolate,
 )
+from p3dx.fleet.security import (
+    SecurityConfig,
+    SecurityError,
+    authorize,
+    check_exposure,
+    is_loopback,
+    parse_security,
+)
 
 __all__ = [
+    "SecurityConfig",
+    "SecurityError",
+    "authorize",
+    "check_exposure",
+    "is_loopback",
+    "parse_security",
     "Aligned",
     "Bus",
     "BusConfig",

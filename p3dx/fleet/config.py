@@ -198,7 +198,10 @@ def parse_daemon_config(data: Any, source: str = "<config>",
     safety = _mapping(d.get("safety") or {}, source, "safety",
                       {"leader_timeout_cycles", "max_start_ahead_s", "max_mission_s",
                        "max_clock_skew_s"})
-    bus = with_security(parse_bus_config(d.get("zenoh"), source, "zenoh", DEFAULT_LISTEN),
+    # With security the default listen endpoint is the same port over TLS.
+    default_listen = DEFAULT_LISTEN if d.get("security") is None else \
+        tuple(ep.replace("tcp/", "tls/", 1) for ep in DEFAULT_LISTEN)
+    bus = with_security(parse_bus_config(d.get("zenoh"), source, "zenoh", default_listen),
                         d.get("security"), source, base, identity=robot)
     return DaemonConfig(
         fleet=fleet, robot=robot, url=url, bus=bus,

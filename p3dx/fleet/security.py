@@ -206,8 +206,9 @@ def _read(path: str, what: str, where: str) -> bytes:
 
 def load_certificate(path: str, where: str, what: str = "certificate") -> Any:
     x509 = _crypto()
+    data = _read(path, what, where)
     try:
-        return x509.load_pem_x509_certificate(_read(path, what, where))
+        return x509.load_pem_x509_certificate(data)
     except ValueError:
         raise SecurityError(f"{where}: {what} {path}: not a PEM certificate") from None
 
@@ -228,8 +229,9 @@ def check_identity(ca_path: str, cert_path: str, key_path: str, where: str,
 
     ca = load_certificate(ca_path, where, "ca")
     cert = load_certificate(cert_path, where, "certificate")
+    key_data = _read(key_path, "private_key", where)
     try:
-        key = load_pem_private_key(_read(key_path, "private_key", where), password=None)
+        key = load_pem_private_key(key_data, password=None)
     except (ValueError, TypeError) as exc:
         raise SecurityError(f"{where}: private_key {key_path}: not an unencrypted PEM private "
                             f"key ({exc})") from None
