@@ -118,6 +118,56 @@ def test_keys_make_a_ca_and_certificates_a_node_accepts(keys: Path) -> None:
                  "--host", "r9=1.2.3.4"]) == 2
 
 
+def _readme_openssl_recipe(name: str) -> str:
+    """The README's openssl recipe (an indented block), for robot r1 and then ``name``."""
+    text = (Path(__file__).parents[1] / "README.md").read_text()
+    block = text[text.index("    openssl req -x509"):]
+    block = "\n".join(line[4:] for line in block[:block.index("\n\n")].splitlines())
+    ca, leaf = block.split("\nopenssl req -newkey", 1)
+    leaf = "openssl req -newkey" + leaf
+    return "\n".join(["set -e", ca, leaf, leaf.replace("r1", name)]) + "\n"
+
+
+def test_the_readmes_openssl_recipe_makes_certificates_zenoh_accepts(tmp_path: Path) -> None:
+    run = subprocess.run(["bash", "-c", _readme_openssl_recipe("alice")], cwd=tmp_path,
+                         capture_output=True, text=True, timeout=60)
+    assert run.returncode == 0, run.stderr
+    from p3dx.fleet.config import with_security
+
+    def bus(name: str, **kw: Any) -> FL.Bus:
+        sec = {"ca": "ca.pem", "certificate": f"{name}.pem", "private_key": f"{name}.key",
+               "robots": ["r1"], "operators": ["alice"]}
+        return FL.Bus(FLEET, with_security(FL.BusConfig(**kw), sec, name, tmp_path))
+
+    (port,) = free_ports(1)
+    r1 = bus("r1", listen=(f"tls/127.0.0.1:{port}",))
+    alice = bus("alice", connect=(f"tls/127.0.0.1:{port}",))
+    try:
+        got: list[str] = []
+        r1.subscribe(FL.mission_key(FLEET), lambda p, k, t: got.append(k))
+        assert _wait(lambda: alice.publish(FL.mission_key(FLEET), b"x") or bool(got), 5.0,
+                     0.1)
+    finally:
+        alice.close()
+        r1.close()
+
+
+def test_the_documented_security_section_loads(keys: Path, tmp_path: Path) -> None:
+    """fixtures/fleet/r1.yaml's commented section, uncommented, with `keys`'s files."""
+    text = Path(fixture("fleet", "r1.yaml")).read_text()
+    lines = text[text.index("# security:"):].splitlines()
+    block = []
+    for line in lines:
+        if not line.startswith("# ") or (block and not line.startswith("#   ")):
+            break
+        block.append(line[2:].split("#")[0].rstrip())
+    data = yaml.safe_load("\n".join(block))["security"]
+    assert set(data) == FL.security._KEYS  # every field is documented there
+    (tmp_path / "keys").symlink_to(keys / "fleet")  # its paths: keys/ next to the file
+    sec = FL.parse_security(data, "r1.yaml", tmp_path)
+    assert sec.identity == "r1" and sec.robots == ("r1", "r2", "r3")
+
+
 # ---------------------------------------------------------------------------------------------
 # The security section and the loopback rule
 
