@@ -432,6 +432,23 @@ def test_aria_over_a_pty_switches_to_38400(server: Server) -> None:
         assert aria.velocity > 100 and aria.pose[0] > 30
         aria.disconnect(close_wait=0.1)
         assert server.world.robot(0).host_baud == 9600
+        # The line was paced all along: each SIP's bytes took their wire time at the rate
+        # in force, and the loop the robot saw was never faster than that.
+        _, down = server.world.pipes(0)
+        assert down is not None and down.paced
+        loops = list(server.world.loop_times[0])
+        assert loops and all(lt.latency_s >= lt.floor_s - 1e-6 > 0 for lt in loops)
+        # ... and back: reopened at 9600 (ARIA's default), a new session switches again.
+        tr.set_baud(9600)
+        again = AriaClient(tr)
+        again.connect()
+        assert tr.baud == 38400 and server.world.robot(0).stats.sessions == 2
+        again.enable_motors()
+        again.set_vel(200)
+        again.run(0.5)
+        assert again.velocity > 50
+        again.disconnect(close_wait=0.1)
+        assert server.world.robot(0).host_baud == 9600
     finally:
         tr.close()
 
