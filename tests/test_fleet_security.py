@@ -240,6 +240,7 @@ def _expired(keys: Path) -> str:
     ("other CA", "is not signed by the fleet CA"),
     ("wrong key", "is not the key of certificate"),
     ("missing", "security: ca .*nope.pem: cannot read"),
+    ("open key", "r2.key is readable by other users .mode 644.: chmod 600"),
     ("expired", "valid from .* not now"),
     ("operator robot", "security.operators: 'r1' is also a robot"),
     ("no operators", r"security.operators: expected a non-empty list"),
@@ -262,6 +263,14 @@ def test_bad_security_sections_are_refused_naming_file_and_field(
         sec = _section(keys, "r1", cert_dir="rogue")
     elif case == "wrong key":
         sec["private_key"] = str(keys / "fleet" / "r2.key")
+    elif case == "open key":
+        other = tmp_path / "r2"  # a copy of a key and its certificate, left world-readable
+        other.mkdir()
+        for ext in ("pem", "key"):
+            (other / f"r2.{ext}").write_bytes((keys / "fleet" / f"r2.{ext}").read_bytes())
+        os.chmod(other / "r2.key", 0o644)
+        sec = _section(keys, "r2", cert_dir=str(other))
+        sec["robots"] = ["r1", "r2"]
     elif case == "missing":
         sec["ca"] = str(keys / "nope.pem")
     elif case == "expired":
@@ -497,7 +506,7 @@ def test_non_operators_cannot_command_and_an_operators_estop_is_fast_over_tls(
 
         # 1. Non-operators cannot start a mission.
         intrude(("start",))
-        time.sleep(1.5)
+        time.sleep(0.5)  # a start that got through is acted on within milliseconds
         assert all(d.role is None and d.mission_id is None for d in daemons.values())
         assert all(watch[r].mode == "idle" for r in ROBOTS)
 

@@ -27,6 +27,8 @@ from __future__ import annotations
 
 import datetime
 import ipaddress
+import os
+import stat
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -34,9 +36,11 @@ from typing import Any
 
 from p3dx.fleet.messages import NAME_RE, EStopMsg, FormationMsg, MessageError, StartMsg, StopMsg
 
-#: the Zenoh message kinds of the ACL rules (names from Zenoh's access_control schema)
-_LISTEN = ["declare_subscriber", "declare_liveliness_subscriber", "liveliness_query", "reply"]
-_SPEAK = ["put", "liveliness_token"]
+#: the Zenoh message kinds of the ACL rules (names from Zenoh's access_control schema):
+#: what a member may ask for, and what a robot may say on its own keys (a reply answers a
+#: liveliness query: only the robot itself says it is alive)
+_LISTEN = ["declare_subscriber", "declare_liveliness_subscriber", "liveliness_query"]
+_SPEAK = ["put", "liveliness_token", "reply"]
 
 #: how a user sees Zenoh's ACL decisions (it logs them at trace level only)
 ACL_TRACE = "RUST_LOG=zenoh::net::routing::interceptor::access_control=trace"
@@ -230,6 +234,11 @@ def check_identity(ca_path: str, cert_path: str, key_path: str, where: str,
     ca = load_certificate(ca_path, where, "ca")
     cert = load_certificate(cert_path, where, "certificate")
     key_data = _read(key_path, "private_key", where)
+    mode = os.stat(key_path).st_mode
+    if os.name == "posix" and mode & 0o077:
+        # As ssh does: a key others can read is somebody else's identity too.
+        raise SecurityError(f"{where}: private_key {key_path} is readable by other users "
+                            f"(mode {stat.S_IMODE(mode):o}): chmod 600 {key_path}")
     try:
         key = load_pem_private_key(key_data, password=None)
     except (ValueError, TypeError) as exc:
