@@ -561,10 +561,14 @@ def test_non_operators_cannot_command_and_an_operators_estop_is_fast_over_tls(
             latency[r] = first[0] - t_msg
         print({f"{r} E_STOP after message s": round(v, 4) for r, v in latency.items()})
         assert all(v <= 0.2 for v in latency.values()), latency
-        # Each refusal of the daemon's own check is in its log, with the reason.
+        # Each refusal the daemon sees is in its log, with the reason: the three forged
+        # e-stops, and viewer's link (a fleet certificate without a role), not r2's.
         for r in ROBOTS:
             refused = [c.data for c in fleet.records(r, "/fleet/rejected")]
-            assert [x["reason"] for x in refused] == ["auth"] * 3, refused
+            assert [x["reason"] for x in refused if x["reason"] == "auth"] == ["auth"] * 3
+            roles = [x["text"] for x in refused if x["reason"] == "role"]
+            assert roles and all("peer 'viewer' at tls/127.0.0.1:" in t for t in roles), refused
+            assert len(refused) == 3 + len(roles), refused
     finally:
         for b in intruders.values():
             b.close()

@@ -154,6 +154,8 @@ class Daemon:
         self._worker.start()
         self.bus.subscribe(FL.mission_key(cfg.fleet), self.on_control)
         self.bus.declare_alive(self.name)
+        if cfg.bus.security is not None:
+            self.bus.watch_links(self._on_link)
         robot.on_event(self._on_robot_event)
         robot.on_state(self.on_sip)
 
@@ -443,6 +445,17 @@ class Daemon:
                 self._cancelled.move_to_end(mid)
         while len(self._cancelled) > _MAX_CANCELLED:
             self._cancelled.popitem(last=False)
+
+    def _on_link(self, common_name: str | None, where: str, up: bool) -> None:
+        """With security: a peer with a fleet certificate but no role is counted and
+        reported (Zenoh's access control drops what it sends without telling us)."""
+        from p3dx import fleet as FL
+
+        err = FL.security.peer_refusal(self.cfg.bus.security, common_name, where) \
+            if up else None
+        if err is not None:
+            self._reject(err, "link", 0)
+            self.event("warning", err.text)
 
     def estop(self, reason: str, ref: str | None = None) -> None:
         with self._lock:

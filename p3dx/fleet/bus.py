@@ -89,6 +89,17 @@ class Bus:
         self._entities.append(sub)
         return sub
 
+    def watch_links(self, handler: Callable[[str | None, str, bool], None]) -> Any:
+        """``handler(common name, remote endpoint, up)`` for each link to this session as it
+        comes up or goes (and those up already): who is connected, by certificate."""
+        def on_event(event: Any) -> None:
+            link = event.link
+            handler(link.auth_identifier, str(link.dst), event.kind == self._z.SampleKind.PUT)
+
+        listener = self.session.info.declare_link_events_listener(on_event, history=True)
+        self._entities.append(listener)
+        return listener
+
     def alive(self, timeout: float = 1.0) -> set[str]:
         """The robots whose daemons hold a liveliness token now."""
         names = set()

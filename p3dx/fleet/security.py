@@ -12,7 +12,8 @@ What is enforced where (the README's "Fleet security" says the same to users):
   anything from a CN that is neither, is dropped by Zenoh before the application sees it.
   Zenoh's Python wheel does not report those drops (no statistics; its trace log only, with
   ``RUST_LOG=zenoh::net::routing::interceptor::access_control=trace``), so the daemon
-  cannot count them.
+  cannot count them one by one; it counts and reports each link of a CN without a role
+  (`peer_refusal`, reason ``role``) when it comes up.
 * **The daemon's own check (defence in depth; counted and logged).** A control message's
   ``sender`` must be an operator's CN and a state's ``sender`` a robot of the fleet and the
   robot of its key; anything else is rejected with reason ``auth`` (or ``sender``), counted
@@ -327,3 +328,15 @@ def authorize(sec: SecurityConfig | None, msg: Any) -> None:
     elif msg.sender not in sec.robots:
         raise MessageError("auth", f"{msg.type} from {msg.sender[:64]}: not a robot of this "
                                    "fleet")
+
+
+def peer_refusal(sec: SecurityConfig, common_name: str | None,
+                 where: str) -> MessageError | None:
+    """For a link that came up: MessageError("role") when its certificate is of the fleet CA
+    (TLS let it in) but names neither a robot nor an operator, so that the access control
+    refuses everything it sends; None for a member."""
+    if common_name in sec.robots or common_name in sec.operators:
+        return None
+    name = "no common name" if common_name is None else repr(common_name[:64])
+    return MessageError("role", f"peer {name} at {where[:80]} is neither a robot nor an "
+                                "operator: the access control refuses all it sends")
