@@ -589,3 +589,9 @@ def test_the_daemons_own_check_without_the_network() -> None:
         with pytest.raises(FL.MessageError) as info:
             FL.authorize(sec, msg)
         assert info.value.reason == "auth"
+    # A link up from a certificate of the fleet CA: members pass, anybody else is reported.
+    assert FL.security.peer_refusal(sec, "r2", "tls/127.0.0.1:1") is None
+    assert FL.security.peer_refusal(sec, "alice", "tls/127.0.0.1:1") is None
+    for cn in ("viewer", None, "R1"):
+        err = FL.security.peer_refusal(sec, cn, "tls/10.0.0.9:7447")
+        assert err is not None and err.reason == "role" and "tls/10.0.0.9:7447" in err.text
