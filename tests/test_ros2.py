@@ -29,6 +29,7 @@ from itertools import pairwise
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 
 cyclonedds = pytest.importorskip("cyclonedds", reason="the ros2 extra (cyclonedds)")
@@ -206,6 +207,24 @@ class BatteryState(IdlStruct, typename="sensor_msgs::msg::dds_::BatteryState_"):
 
 
 @dataclass
+class PoseStamped(IdlStruct, typename="geometry_msgs::msg::dds_::PoseStamped_"):
+    header: Header = field(default_factory=Header)
+    pose: Pose = field(default_factory=Pose)
+
+
+@dataclass
+class PathMsg(IdlStruct, typename="nav_msgs::msg::dds_::Path_"):
+    header: Header = field(default_factory=Header)
+    poses: sequence[PoseStamped] = field(default_factory=list)
+
+
+@dataclass
+class PoseArray(IdlStruct, typename="geometry_msgs::msg::dds_::PoseArray_"):
+    header: Header = field(default_factory=Header)
+    poses: sequence[Pose] = field(default_factory=list)
+
+
+@dataclass
 class Gid(IdlStruct, typename="rmw_dds_common::msg::dds_::Gid_"):  # Iron and later
     data: array[uint8, 16] = field(default_factory=lambda: [0] * 16)
 
@@ -291,9 +310,34 @@ class Bench:
         self.server.close()
 
 
+MISSION_DOMAIN = DOMAIN + 1  # the mission's own domain: the bridge of the other tests is apart
+MISSION_S = 60.0  # longer than the tests take: the last test interrupts it
+
+
 @pytest.fixture(scope="module")
-def bench() -> Iterator[Bench]:
+def loopback() -> None:
     os.environ["CYCLONEDDS_URI"] = LOOPBACK.as_uri()  # before this process's first participant
+
+
+@pytest.fixture(scope="module")
+def mission_run(loopback: None) -> Iterator[subprocess.Popen[str]]:
+    """``p3dx run sim-line --realtime --ros2``, started first: it connects its three robots
+    while the other tests run, and the last test looks at it and interrupts it."""
+    env = dict(os.environ, ROS_DOMAIN_ID=str(MISSION_DOMAIN))
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "p3dx", "run", "sim-line", "--realtime", "--ros2",
+         "--duration", str(MISSION_S)],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    try:
+        yield proc
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(5)
+
+
+@pytest.fixture(scope="module")
+def bench(loopback: None, mission_run: subprocess.Popen[str]) -> Iterator[Bench]:
     b = Bench()
     try:
         yield b
@@ -597,3 +641,63 @@ def test_terminating_the_bridge_stops_the_robot(bench: Bench) -> None:
     assert bench.fw.targets == (0.0, 0.0) and not bench.fw.motors_enabled
     counters = json.loads(out.strip().splitlines()[-1])
     assert counters["received"] > 0 and counters["sent"] > 0 and counters["publish_errors"] == 0
+
+
+# ---------------------------------------------------------------------------------------------
+# p3dx run --realtime --ros2: the mission's robots, reference and desired places on ROS 2
+
+
+def test_a_realtime_mission_on_ros2_shows_robots_reference_and_places(
+        mission_run: subprocess.Popen[str]) -> None:
+    from p3dx.control.mission import load_mission
+    from p3dx.paths import fixture
+
+    proc = mission_run
+    dp = DomainParticipant(MISSION_DOMAIN)
+
+    def reader(name: str, kind: type, qos: Qos = DEFAULT) -> DataReader:
+        return DataReader(dp, Topic(dp, name, kind), qos=qos)
+
+    pubs_r = BuiltinDataReader(dp, BuiltinTopicDcpsPublication)
+    subs_r = BuiltinDataReader(dp, BuiltinTopicDcpsSubscription)
+    odoms = [reader(f"rt/{r}/odom", Odometry) for r in ("r1", "r2", "r3")]
+    desired_r = reader("rt/mission/desired", PoseArray)
+    got_odom = [take_until(r, 3, 15.0) for r in odoms]
+    assert all(len(o) >= 3 for o in got_odom), ([len(o) for o in got_odom], proc.poll())
+    desired = take_until(desired_r, 5, 5.0)
+    paths = take_until(reader("rt/mission/reference", PathMsg,
+                              ros_qos(depth=1, transient_local=True)), 1, 3.0)  # late joiner
+    statics = take_until(reader("rt/tf_static", TFMessage,
+                                ros_qos(depth=10, transient_local=True)), 4, 3.0)
+    pubs = {s.topic_name for s in pubs_r.take(N=256) if s.participant_key != dp.guid}
+    subs = {s.topic_name for s in subs_r.take(N=256) if s.participant_key != dp.guid}
+    proc.send_signal(signal.SIGINT)
+    out, err = proc.communicate(timeout=15)
+    assert proc.returncode == 130 and "robots stopped" in err, err  # Ctrl-C: stopped, closed
+    mission = load_mission(fixture("missions", "sim-line.yaml"))
+    # the reference: frame world, each pose where the mission's reference is at that time
+    path = paths[-1]
+    assert path.header.frame_id == "world" and len(path.poses) >= 8
+    t0 = path.header.stamp.sec + path.header.stamp.nanosec * 1e-9
+    for p in path.poses:
+        t = p.header.stamp.sec + p.header.stamp.nanosec * 1e-9 - t0
+        ref = mission.reference.sample(t)
+        assert p.pose.position.x == pytest.approx(float(ref.x), abs=1e-6)
+        assert p.pose.position.y == pytest.approx(float(ref.y), abs=1e-6)
+        assert yaw_of(p.pose.orientation) == pytest.approx(float(ref.psi), abs=1e-6)
+    assert t == pytest.approx(MISSION_S, abs=1e-6)  # --duration: the path the run follows
+    # the desired places: one per robot, the leader's on the reference
+    d = desired[-1]
+    assert d.header.frame_id == "world" and len(d.poses) == 3
+    ref_line = mission.reference.sample(np.linspace(0.0, MISSION_S, 60001))
+    lead = d.poses[0].position
+    assert min(np.hypot(ref_line.x - lead.x, ref_line.y - lead.y)) < 0.005
+    # odometry frames hang off world; each robot's odom in its own frames
+    frames = {(t.header.frame_id, t.child_frame_id) for m in statics for t in m.transforms}
+    assert {("world", f"{r}/odom") for r in ("r1", "r2", "r3")} <= frames
+    assert {(o[-1].header.frame_id, o[-1].child_frame_id) for o in got_odom} == {
+        (f"{r}/odom", f"{r}/base_link") for r in ("r1", "r2", "r3")}
+    # a mission takes no command from the network: its participant, whose writers we saw,
+    # has no reader at all (no cmd_vel, enable_motors, e_stop)
+    assert {"rt/r1/odom", "rt/mission/desired", "rt/mission/reference"} <= pubs
+    assert not {n for n in subs if n.startswith("rt/")}, subs

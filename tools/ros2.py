@@ -120,3 +120,21 @@ def _counters(node: Any) -> dict[str, int]:
     return {"received": c.received, "sent": c.sent, "clamped": c.clamped,
             "rejected": c.rejected, "refused": c.refused, "coalesced": c.coalesced,
             "publish_errors": node.publish_errors}
+
+
+def mission_fleet(fleet: Any, mission: Any) -> tuple[Any, Any]:
+    """``p3dx run --ros2``: wrap a threaded fleet so that its robots, once connected, are served
+    on ROS 2 (domain from ``ROS_DOMAIN_ID``, layout from ``ROS_DISTRO``), with the mission's
+    reference and desired places. A lock-step run has no wall clock to serve on: refused."""
+    require("cyclonedds", "ros2")
+    from p3dx.fleet_run import ThreadedFleet
+    from p3dx.ros2_mission import MissionBridge, Ros2Fleet
+
+    if not isinstance(fleet, ThreadedFleet):
+        raise ToolError("--ros2 needs --realtime or real robots (--robot NAME=URL): a lock-step "
+                        "run goes faster than the wall clock")
+    try:
+        bridge = MissionBridge(mission, fleet.names, distro=_distro(None))
+    except ValueError as exc:
+        raise ToolError(f"--ros2: {exc}") from None
+    return Ros2Fleet(fleet, bridge), bridge

@@ -66,6 +66,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--yes", action="store_true",
                    help="real robots: start without asking (for scripts; the robots must "
                         "already stand at their start poses)")
+    p.add_argument("--ros2", action="store_true",
+                   help="also serve the robots, the reference and the desired places on ROS 2 "
+                        "(with --realtime or real robots; extra ros2; see README 'ROS 2')")
     p.add_argument("--params", metavar="FILE",
                    help="robot parameters (YAML or ARIA .p), e.g. theta from p3dx calibrate; "
                         "emulated robots are built from them too")
@@ -234,6 +237,7 @@ def execute(mission: Mission, args: argparse.Namespace, progress: bool) -> tuple
     server = None
     thread = None
     tmp = None
+    bridge = None
     no_hostbaud = bool(getattr(args, "no_hostbaud", False))
     driver_options = {"switch_to_baud": 0} if no_hostbaud else {}
     try:
@@ -278,6 +282,10 @@ def execute(mission: Mission, args: argparse.Namespace, progress: bool) -> tuple
             else:
                 fleet = R.LockstepFleet(mission, params, faults=faults, on_raw=on_raw)
                 kind = "emulated, lock-step"
+        if getattr(args, "ros2", False):
+            from p3dx.tools.ros2 import mission_fleet
+
+            fleet, bridge = mission_fleet(fleet, mission)
         total = int(round(mission.duration_s / mission.t0_s))
         start = time.monotonic()
         last_print = [start]
@@ -287,6 +295,8 @@ def execute(mission: Mission, args: argparse.Namespace, progress: bool) -> tuple
             reached[0] = t
             if log:
                 log.step(mission, fleet.names, k, cycle, res, t)
+            if bridge is not None:
+                bridge.step(k, res.xi_d)
             now = time.monotonic()
             if progress and now - last_print[0] >= 1.0:
                 last_print[0] = now
@@ -311,6 +321,8 @@ def execute(mission: Mission, args: argparse.Namespace, progress: bool) -> tuple
     except R.FleetError as exc:
         raise ToolError(str(exc)) from None
     finally:
+        if bridge is not None:
+            bridge.close()
         if server is not None:
             server.stop()
             if thread is not None:
