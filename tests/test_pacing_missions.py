@@ -32,7 +32,7 @@ def _run(args: argparse.Namespace) -> tuple[dict, dict, str]:
 
 @pytest.mark.parametrize("robust", [False, True])
 def test_line_at_38400_through_a_16_ms_adapter_holds_the_targets(robust: bool) -> None:
-    m, info, kind = _run(_args("exp-line", usb_latency_ms=16.0, robust=robust))
+    m, info, kind = _run(_args("exp-line", usb_latency_ms=16.0, robust=robust, duration=25.0))
     assert "serial lines at 38400 baud (HOSTBAUD), USB adapter 16 ms" in kind
     assert m["ss_max_mm"] < (40.0 if robust else 5.0), m
 
@@ -46,7 +46,8 @@ def test_fixed_point_at_38400_through_a_16_ms_adapter_holds_position_and_heading
 def test_the_latency_estimator_sees_the_cable_at_9600_with_a_16_ms_adapter() -> None:
     # SIP (~50 bytes: 52 ms) + up to 16 ms in the adapter + VEL/RVEL (19 ms) + up to 16 ms:
     # about one sample from a SIP's measurement to its command acting. On TCP: none.
-    slow, info, _ = _run(_args("exp-line", no_hostbaud=True, usb_latency_ms=16.0))
+    slow, info, _ = _run(_args("exp-line", no_hostbaud=True, usb_latency_ms=16.0,
+                               duration=25.0))
     assert slow["ss_max_mm"] < 5.0, slow
     assert min(info["loop_latency_s"]) >= 0.05, info
     _, fast, _ = _run(_args("exp-line", duration=15.0))
