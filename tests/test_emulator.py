@@ -498,9 +498,12 @@ def test_tcp_port_is_reusable_at_once() -> None:
 
 def test_cli_serves_prints_ready_and_exits_cleanly_on_sigterm(tmp_path: Path) -> None:
     prefix = str(tmp_path / "robot")
+    stats = tmp_path / "loops.json"
+    # TCP paced at 9600 through a 16 ms adapter; the loops the robots saw written on exit
     proc = subprocess.Popen(
         [sys.executable, "-m", "p3dx.tools.cli", "emulate", "--robots", "2", "--tcp", "0",
-         "--pty", prefix, "--name", "emu"],
+         "--pty", prefix, "--name", "emu", "--pace", "9600", "--usb-latency-ms", "16",
+         "--loop-stats", str(stats)],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )
     try:
@@ -514,11 +517,22 @@ def test_cli_serves_prints_ready_and_exits_cleanly_on_sigterm(tmp_path: Path) ->
         aria = AriaClient(tr)
         aria.connect()
         assert aria.name == "emu2"
+        for k in range(3):  # ARIA answers the next SIP with each new velocity
+            aria.set_vel(100 + 10 * k)
+            aria.run(0.25)
         tr.close()
         assert os.path.islink(prefix + "0")
         proc.send_signal(signal.SIGTERM)
         assert proc.wait(10) == 0
         assert not os.path.lexists(prefix + "0") and not os.path.lexists(prefix + "1")
+        import json
+
+        robots = json.loads(stats.read_text())["robots"]
+        assert [r["name"] for r in robots] == ["emu1", "emu2"]
+        lat, floor = robots[1]["latency_s"], robots[1]["floor_s"]
+        assert len(lat) >= 3
+        # at 9600 a SIP and a 9-byte VEL take >= 50 ms; the adapter adds up to 16 ms each way
+        assert all(0.05 < f <= x < f + 0.032 + 0.05 for x, f in zip(lat, floor, strict=True))
     finally:
         if proc.poll() is None:
             proc.kill()
