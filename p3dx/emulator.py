@@ -313,6 +313,8 @@ class World:
         self._heap: list[tuple[float, int]] = []
         self._now = start_time
         self._empty = [b""] * n
+        #: what the world's time 0 is on the clock of whoever serves it (`Server` sets it)
+        self.clock_origin = 0.0
         # The SIP each client has got and not yet answered: (wire start, bytes, baud).
         self._unanswered: list[tuple[float, int, int | None] | None] = [None] * n
         #: per robot, the latest turns of its client's loop (see `LoopTime`)
@@ -462,14 +464,22 @@ class World:
         (default: as each firmware last left it, as `true_poses`)."""
         return np.array([fw.true_state(now) for fw in self.firmwares])
 
-    def measured_states(self) -> np.ndarray:
+    def measured_states(self, received: Sequence[float] | None = None) -> np.ndarray:
         """(N, 5): each robot's true offset-point state when the newest SIP its client has
         received was measured. A SIP on the way (its wire time, a USB timer, a latency) reports
-        where the robot was when it was sent: errors then compare like with like. Safe to read
-        from another thread while a `Server` runs the world."""
+        where the robot was when it was sent: errors then compare like with like.
+        ``received``: per robot, the world time by which the client had the SIP (a reader on
+        another thread may come late, after the next SIP was delivered); default: the newest.
+        Safe to read from another thread while a `Server` runs the world."""
         out = []
-        for fw, down in zip(self.firmwares, self._down, strict=True):
+        for i, (fw, down) in enumerate(zip(self.firmwares, self._down, strict=True)):
             got = down.delivered if down is not None else None
+            if got is not None and received is not None and down is not None:
+                by = received[i] + 1e-6
+                for entry in reversed(down.delivered_log):
+                    if entry[2] <= by:
+                        got = entry
+                        break
             out.append(got[0][0] if got is not None else fw.true_state())
         return np.array(out)
 

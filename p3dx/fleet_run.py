@@ -287,7 +287,9 @@ class ThreadedFleet:
         measured = np.array([offset_state(s, ai) for s, ai in zip(states, a, strict=True)])
         # The plant when the SIPs just read were measured (recorded by the server thread as it
         # sent them; no integration from this thread: that thread owns the world).
-        truth = self.world.measured_states() if self.world is not None else None
+        # A SIP is matched by when the driver had it: this thread may run a cycle late.
+        truth = (self.world.measured_states([s.t - self.world.clock_origin for s in states])
+                 if self.world is not None else None)
         return Cycle(time.monotonic(), measured, truth, states)
 
     def command(self, uc: FloatArray, wc: FloatArray) -> None:

@@ -177,6 +177,8 @@ class Pipe:
                     if usb_latency_s > 0 else None)
         #: (tag, wire_start, delivery time) of the last tagged write delivered
         self.delivered: tuple[Any, float | None, float] | None = None
+        #: the latest of those, oldest first (a reader on another thread may be behind)
+        self.delivered_log: deque[tuple[Any, float | None, float]] = deque(maxlen=16)
         self.sent = 0
         self.dropped = 0
         self.flipped = 0
@@ -289,6 +291,7 @@ class Pipe:
             piece = q.popleft()
             if piece.tag is not None:
                 self.delivered = (piece.tag, piece.wire_start, piece.t)
+                self.delivered_log.append(self.delivered)
             return piece
         return None
 

@@ -126,6 +126,7 @@ class Server:
         self.world = world
         self._clock = clock
         self._start = clock()
+        world.clock_origin = self._start  # so that clients' timestamps map to world time
         self._sel = selectors.DefaultSelector()
         self._listeners: list[socket.socket | None] = []
         self._clients: list[socket.socket | None] = [None] * len(world)

@@ -189,6 +189,25 @@ def test_lockstep_sip_arrives_its_wire_time_after_its_measurement() -> None:
     assert not np.allclose(measured[:2], world.robot(0).true_state(t)[:2], atol=1e-4)
 
 
+def test_measured_states_match_the_sip_a_late_reader_has() -> None:
+    # A mission thread that runs a cycle late must get the truth of the SIP its driver had,
+    # not the one delivered since (at 0.3 m/s a cycle is 30 mm of error that is not there).
+    world = _serial_world()
+    t = _open(world)
+    world.feed(0, P.Vel(300).encode(), t)
+    world.advance(t + 1.0)
+    got = []
+    while len(got) < 2:
+        t = world.next_deadline()
+        out = world.advance(t)[0]
+        if out and out[3] in (0x32, 0x33):
+            got.append((t, world.measured_states()[0].copy()))
+    (t1, s1), (t2, s2) = got
+    assert np.allclose(world.measured_states([t1 + 0.01])[0], s1)
+    assert np.allclose(world.measured_states([t2])[0], s2)
+    assert not np.allclose(s1[:2], s2[:2], atol=0.01)
+
+
 def test_loop_time_is_the_physical_floor_when_the_client_answers_at_once() -> None:
     world = _serial_world()
     t = _open(world)
