@@ -21,6 +21,8 @@ from typing import Any
 
 import pytest
 import yaml
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from p3dx import fleet as FL
 from p3dx.control.mission import load_mission
@@ -181,6 +183,15 @@ def _daemon_yaml(tmp_path: Path, **fields: Any) -> Path:
     return p
 
 
+@settings(max_examples=300, deadline=None)
+@given(st.ip_addresses(), st.integers(0, 65535), st.sampled_from(["tcp", "udp", "tls"]))
+def test_only_loopback_addresses_count_as_loopback(address: Any, port: int,
+                                                   proto: str) -> None:
+    host = f"[{address}]" if address.version == 6 else str(address)
+    assert FL.is_loopback(f"{proto}/{host}:{port}") == address.is_loopback
+    assert FL.is_loopback(f"{proto}/{host}:{port}#iface=lo") == address.is_loopback
+
+
 def test_loopback_fleets_run_without_security(tmp_path: Path) -> None:
     for eps in (["tcp/127.0.0.1:7447"], ["tcp/[::1]:7447"], ["tcp/localhost:7447"],
                 ["tcp/127.0.0.2:7447"]):
@@ -196,6 +207,7 @@ def test_a_secured_daemon_config_gives_zenoh_tls_and_access_control(keys: Path,
         security=_section(keys, "r1")))
     sec = cfg.bus.security
     assert sec is not None and sec.identity == "r1" and not sec.is_operator
+    assert 364.9 < (sec.expires_in_days() or 0) <= 365.0  # `keys`'s default, told at start
     z = FL.zenoh_config(cfg.bus, cfg.fleet)
     tls = z["transport"]["link"]["tls"]
     assert tls["enable_mtls"] is True and tls["root_ca_certificate"] == sec.ca

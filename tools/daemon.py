@@ -732,9 +732,16 @@ def run(args: argparse.Namespace) -> int:
         print(f"robot {cfg.robot} of fleet {cfg.fleet} on {cfg.url}; zenoh {cfg.bus.mode}, "
               f"listen {', '.join(cfg.bus.listen) or '-'}, connect "
               f"{', '.join(cfg.bus.connect) or '-'}"
-              + (f"; TLS as {cfg.bus.security.identity}" if cfg.bus.security else
+              + (f"; TLS as {cfg.bus.security.identity}, certificate valid until "
+                 f"{cfg.bus.security.expires:%Y-%m-%d}" if cfg.bus.security else
                  "; no security (loopback)")
               + (f"; log {log_file}" if log_file else ""), flush=True)
+        days = cfg.bus.security.expires_in_days() if cfg.bus.security else None
+        if days is not None and days < 30:
+            # An expired certificate closes the links: the robot would drop off the fleet.
+            print(f"warning: certificate {cfg.bus.security.certificate} expires in "
+                  f"{days:.0f} days (p3dx fleet keys --force makes a new one)", file=sys.stderr,
+                  flush=True)
         print("ready", flush=True)
         while not stop.wait(0.5):
             pass

@@ -59,6 +59,14 @@ class SecurityConfig:
     robots: tuple[str, ...]
     operators: tuple[str, ...]
     verify_name: bool = True
+    #: when ``certificate`` expires (UTC); None: not read from the file
+    expires: datetime.datetime | None = None
+
+    def expires_in_days(self, now: datetime.datetime | None = None) -> float | None:
+        if self.expires is None:
+            return None
+        now = now or datetime.datetime.now(datetime.timezone.utc)
+        return (self.expires - now).total_seconds() / 86400.0
 
     @property
     def is_operator(self) -> bool:
@@ -185,8 +193,9 @@ def parse_security(data: Any, source: str, base_dir: Path | None = None,
         raise _fail(source, f"{where}.verify_name", f"expected true or false, got {verify!r}")
     identity = check_identity(paths["ca"], paths["certificate"], paths["private_key"],
                               f"{source}: {where}")
+    expires = load_certificate(paths["certificate"], where).not_valid_after_utc
     return SecurityConfig(paths["ca"], paths["certificate"], paths["private_key"], identity,
-                          robots, operators, verify)
+                          robots, operators, verify, expires)
 
 
 # ---------------------------------------------------------------------------------------------
