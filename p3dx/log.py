@@ -16,8 +16,10 @@ the public call that does exactly this (finish the open chunk, write it, flush t
 size limit ``chunk_size`` only matters for bursts larger than it. ``read`` then reads such a
 file (no footer, maybe half a chunk at the end) up to its last complete chunk.
 
-Times: ``t`` arguments are seconds (float) on the wall clock (or the run's clock); they are
-stored as integer nanoseconds in both ``log_time`` and ``publish_time``.
+Times: ``t`` arguments are seconds (float), stored as integer nanoseconds in both ``log_time``
+and ``publish_time``. One clock per log: the wall clock in real time (`p3dx.link.Robot` converts
+its monotonic times with one offset taken at its start), the run's virtual clock from 0 in
+lock-step; a record that needs another time (the mission time) carries it as a field (``t_s``).
 """
 
 from __future__ import annotations

@@ -569,3 +569,55 @@ def test_an_empty_log_is_valid(tmp_path: Path) -> None:
     assert list(read(path)) == []
     with open(path, "rb") as f:
         assert make_reader(f).get_summary() is not None
+
+
+# -- one clock per log (the issue: a real-time run interleaved mission-time records, 0…T s,
+#    i.e. 1970, with the driver's wall-clock records on /rN/command, /rN/pose and /tf)
+
+
+def _mission_log(tmp_path: Path, *extra: str) -> tuple[list[LogRecord], float, float]:
+    from p3dx.tools import cli
+
+    path = tmp_path / "run.mcap"
+    before = time.time()
+    assert cli.main(["run", "exp-line", "--json", "--log", str(path), *extra]) == 0
+    return list(read(path)), before, time.time()
+
+
+def _formation_clock(records: list[LogRecord]) -> np.ndarray:
+    """log time - mission time of every /mission/formation record (its clock's offset)."""
+    cycles = [r for r in records if r.topic == "/mission/formation"]
+    t_s = np.array([r.data["t_s"] for r in cycles])
+    assert len(cycles) > 10 and t_s[0] == 0.0 and np.all(np.diff(t_s) > 0)
+    return np.array([r.t for r in cycles]) - t_s
+
+
+def test_a_realtime_run_log_is_on_the_wall_clock_only(tmp_path: Path) -> None:
+    records, before, after = _mission_log(tmp_path, "--realtime", "--duration", "2")
+    times = np.array([r.t for r in records])
+    assert before - 1.0 <= times.min() and times.max() <= after + 1.0, (times.min(), before)
+    # the mission time is a field; its offset to the log time is when the mission started
+    offset = _formation_clock(records)
+    assert before <= offset.min() and offset.max() - offset.min() < 1.0
+    # the robots' poses, /tf and commands are the driver's, once each, on that same clock
+    topics = {r.topic for r in records}
+    assert {"/r1/pose", "/tf", "/r1/command", "/r1/state", "/r1/raw/tx"} <= topics
+    commands = [r.data for r in records if r.topic == "/r1/command"]
+    assert commands and all("name" in c for c in commands)  # protocol commands, one shape
+    sips = sum(r.topic == "/r1/state" for r in records)
+    assert sum(r.topic == "/r1/pose" for r in records) == sips
+    cycle = next(r.data for r in records if r.topic == "/mission/formation")
+    assert len(cycle["uc"]) == len(cycle["wc"]) == 3  # the controller's output is kept
+
+
+def test_a_lockstep_run_log_is_on_its_virtual_clock(tmp_path: Path) -> None:
+    records, _, _ = _mission_log(tmp_path, "--duration", "3")
+    times = np.array([r.t for r in records])
+    assert times.min() == 0.0 and times.max() < 5.0  # from 0 at the start of the run
+    offset = _formation_clock(records)
+    # the mission's first step follows the handshake; after it, one clock for both
+    assert 0.0 < offset.min() < 2.0 and offset.max() - offset.min() < 1e-6
+    pose_times = [r.t for r in records if r.topic == "/r2/pose"]
+    command_times = [r.t for r in records if r.topic == "/r2/command"]
+    formation_times = [r.t for r in records if r.topic == "/mission/formation"]
+    assert pose_times == command_times == formation_times

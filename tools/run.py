@@ -189,30 +189,43 @@ class Declined(Exception):
 
 
 class MissionLog:
-    """What ``--log`` records beside the raw bytes: poses, commands, formation, errors."""
+    """What ``--log`` records beside the raw bytes: poses, commands, formation, errors.
 
-    def __init__(self, path: str) -> None:
+    One clock per log, the one the driver's own records use: in lock-step the fleet's virtual
+    clock (0 when the run starts, the handshake before the mission's first step), in real
+    time the wall clock. The mission time (k * t0, from 0) is the field ``t_s`` of every
+    mission record. In real time each `p3dx.link.Robot` logs its poses, ``/tf`` and the
+    protocol commands it sends itself, so the mission adds only ``/mission/formation`` (with
+    the controller's ``uc``, ``wc``): nothing is logged twice, on two clocks, on one topic.
+    """
+
+    def __init__(self, path: str, *, wall_clock: bool = False) -> None:
         from p3dx.log import LogWriter
 
         self.writer = LogWriter(path)
-        self.t0 = time.time()
+        self.wall_clock = wall_clock
+        # Cycle times are monotonic in real time: the link's own wall offset, taken the same way
+        self.offset = time.time() - time.monotonic() if wall_clock else 0.0
 
     def raw(self, robot: str, direction: str, t: float, data: bytes) -> None:
         self.writer.raw(robot, direction, t, data)
 
-    def step(self, mission: Mission, names: list[str], k: int, cycle: Any, res: Any,
-             t: float) -> None:
+    def step(self, mission: Mission, names: list[str], k: int, cycle: Any, res: Any) -> None:
         w = self.writer
+        t = cycle.t + self.offset
+        t_s = k * mission.t0_s
         actual = cycle.truth if cycle.truth is not None else cycle.measured
-        for i, name in enumerate(names):
-            st = cycle.states[i]
-            w.pose(name, t, st.x, st.y, st.yaw)
-            w.message(f"/{name}/command", t, {"uc_mps": res.uc[i], "wc_radps": res.wc[i]},
-                      "p3dx.Command")
+        if not self.wall_clock:  # lock-step: no link logs these for us
+            for i, name in enumerate(names):
+                st = cycle.states[i]
+                w.pose(name, t, st.x, st.y, st.yaw)
+                w.message(f"/{name}/command", t, {"t_s": t_s, "uc_mps": res.uc[i],
+                                                  "wc_radps": res.wc[i]}, "p3dx.Command")
         w.message("/mission/formation", t, {
-            "k": k, "t_s": k * mission.t0_s, "names": names,
+            "k": k, "t_s": t_s, "names": names,
             "xy": actual[:, :2], "psi": actual[:, 2], "measured": cycle.measured,
             "xi_d": res.xi_d, "z": res.z, "zd": res.zd, "mode": res.mode,
+            "uc": res.uc, "wc": res.wc,
         }, "p3dx.Formation")
 
     def close(self) -> None:
@@ -232,7 +245,8 @@ def execute(mission: Mission, args: argparse.Namespace, progress: bool) -> tuple
     from p3dx import fleet_run as R
 
     params = load_robot_params(args)
-    log = MissionLog(args.log) if args.log else None
+    real_time = bool(args.robot or args.realtime or any(r.url for r in mission.robots))
+    log = MissionLog(args.log, wall_clock=real_time) if args.log else None
     on_raw = log.raw if log else None
     server = None
     thread = None
@@ -294,7 +308,7 @@ def execute(mission: Mission, args: argparse.Namespace, progress: bool) -> tuple
             t = k * mission.t0_s
             reached[0] = t
             if log:
-                log.step(mission, fleet.names, k, cycle, res, t)
+                log.step(mission, fleet.names, k, cycle, res)
             if bridge is not None:
                 bridge.step(k, res.xi_d)
             now = time.monotonic()
