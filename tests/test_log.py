@@ -416,7 +416,10 @@ def test_sigkilled_writer_loses_at_most_about_a_second(tmp_path: Path) -> None:
         time.sleep(2.5)
     finally:
         os.kill(child.pid, signal.SIGKILL)
-        out, _ = child.communicate(timeout=10)
+        # Through the same text stream as the "ready" line: its buffer may already hold the
+        # first counters (communicate(timeout=…) would read the raw pipe and lose them).
+        out = child.stdout.read() if child.stdout is not None else ""
+        child.wait(10)
     assert child.returncode == -signal.SIGKILL
     written = {}
     for line in out.split("\n")[:-1]:  # the text after the last newline may be cut short
