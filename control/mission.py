@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -19,6 +20,9 @@ from typing import Any, Literal
 
 import numpy as np
 from numpy.typing import NDArray
+
+from p3dx.errors import InputError
+from p3dx.safe_yaml import quote
 
 from . import formation as F
 from . import trajectory as T
@@ -30,7 +34,7 @@ FloatArray = NDArray[np.float64]
 Law = Literal["paper", "feedforward"]
 
 
-class MissionError(ValueError):
+class MissionError(InputError):
     """A mission file that does not say what it must; the message names file and field."""
 
 
@@ -47,6 +51,11 @@ MAX_ROBOTS = 20
 MAX_SEGMENTS = 1000
 MAX_FORMATION_CHANGES = 1000
 MAX_NAME_CHARS = 64
+#: A robot's name is a Zenoh key chunk (p3dx/<fleet>/<robot>/state), an MCAP topic part
+#: (/<robot>/pose), a ROS 2 namespace (/<robot>/odom) and a TF frame prefix at once: letters,
+#: digits and underscores, a letter first (ROS), no "/", "*", "$", "#" or "-" (Zenoh, ROS).
+ROBOT_NAME_RULE = "a letter, then up to 31 letters, digits or _"
+ROBOT_NAME_RE = re.compile(r"[A-Za-z][A-Za-z0-9_]{0,31}")
 MAX_TEXT_CHARS = 2000
 
 
@@ -204,9 +213,19 @@ class _Fields:
         self.used.add(key)
         if key not in self.data:
             if default is ...:
-                self.fail(key, "required field is missing")
+                self.fail(key, f"required field is missing{self._typo_of(key)}")
             return default
         return self.data[key]
+
+    def _typo_of(self, key: str) -> str:
+        """A hint naming the unknown field that looks like the missing ``key``: a misspelt
+        required field is reported as the typo it is, not only as a missing field."""
+        import difflib
+
+        unknown = [str(k) for k in self.data if k not in self.used]
+        close = difflib.get_close_matches(key, unknown, n=1, cutoff=0.7)
+        return f" (found the unknown field {quote(close[0])}: a misspelling of {key!r}?)" \
+            if close else ""
 
     def number(self, key: str, default: Any = ..., *, lo: float | None = None,
                hi: float | None = None, positive: bool = False) -> float:
@@ -214,14 +233,14 @@ class _Fields:
         if value is None and default is None:
             return None  # type: ignore[return-value]
         numeric = isinstance(value, int | float) and not isinstance(value, bool)
-        if not numeric or not math.isfinite(value):
-            self.fail(key, f"expected a number, got {value!r}")
+        if not numeric or not _finite(value):
+            self.fail(key, f"expected a number, got {quote(value)}")
         if positive and not value > 0:
-            self.fail(key, f"expected a number > 0, got {value!r}")
+            self.fail(key, f"expected a number > 0, got {quote(value)}")
         if lo is not None and value < lo:
-            self.fail(key, f"expected a number >= {lo}, got {value!r}")
+            self.fail(key, f"expected a number >= {lo}, got {quote(value)}")
         if hi is not None and value > hi:
-            self.fail(key, f"expected a number <= {hi}, got {value!r}")
+            self.fail(key, f"expected a number <= {hi}, got {quote(value)}")
         return float(value)
 
     def text(self, key: str, default: Any = ..., choices: Sequence[str] | None = None,
@@ -230,18 +249,34 @@ class _Fields:
         if value is None and default is None:
             return None  # type: ignore[return-value]
         if not isinstance(value, str):
-            self.fail(key, f"expected a string, got {value!r}")
+            self.fail(key, f"expected a string, got {quote(value)}")
         if len(value) > longest:
             self.fail(key, f"expected a string of at most {longest} characters, got "
                       f"{len(value)}")
         if choices is not None and value not in choices:
-            self.fail(key, f"expected one of {', '.join(choices)}, got {value!r}")
+            self.fail(key, f"expected one of {', '.join(choices)}, got {quote(value)}")
+        return value
+
+    def integer(self, key: str, default: Any = ..., *, lo: int, hi: int) -> int:
+        """A whole number in [lo, hi]: ``1.5`` is refused, not truncated (``2.0`` is 2)."""
+        value = self.raw(key, default)
+        whole = (isinstance(value, int) and not isinstance(value, bool)) or (
+            isinstance(value, float) and math.isfinite(value) and value.is_integer())
+        if not whole or not lo <= value <= hi:
+            self.fail(key, f"expected a whole number from {lo} to {hi}, got {quote(value)}")
+        return int(value)
+
+    def name(self, key: str) -> str:
+        """A robot name: see `ROBOT_NAME_RULE`."""
+        value = self.text(key)
+        if not ROBOT_NAME_RE.fullmatch(value):
+            self.fail(key, f"expected a robot name ({ROBOT_NAME_RULE}), got {quote(value)}")
         return value
 
     def flag(self, key: str, default: bool) -> bool:
         value = self.raw(key, default)
         if not isinstance(value, bool):
-            self.fail(key, f"expected true or false, got {value!r}")
+            self.fail(key, f"expected true or false, got {quote(value)}")
         return value
 
     def sub(self, key: str, default: Any = ...) -> _Fields:
@@ -256,15 +291,24 @@ class _Fields:
         return [(f"{self.where(key)}[{i}]", v) for i, v in enumerate(value)]
 
     def done(self) -> None:
-        unknown = sorted(set(self.data) - self.used)
+        # str keys: YAML keys may be numbers, booleans or null as well, which do not sort
+        # together with strings
+        unknown = sorted(str(k) for k in set(self.data) - self.used)
         if unknown:
             import difflib
 
-            key = str(unknown[0])
+            key = unknown[0]
             close = difflib.get_close_matches(key, [str(k) for k in self.used], n=1)
             hint = f" (did you mean {close[0]!r}?)" if close else ""
             self.fail(key, f"unknown field{hint}")
 
+
+
+def _finite(value: float) -> bool:
+    try:
+        return math.isfinite(value)
+    except OverflowError:  # an integer beyond float range
+        return False
 
 
 def _kind(value: Any) -> str:
@@ -283,7 +327,7 @@ def _xy_list(f: _Fields, key: str) -> list[tuple[float, float]]:
     for where, item in f.items(key, MAX_SEGMENTS):
         if (not isinstance(item, list) or len(item) != 2
                 or not all(isinstance(v, int | float) and not isinstance(v, bool) for v in item)):
-            raise MissionError(f"{f.source}: {where}: expected [x_m, y_m], got {item!r}")
+            raise MissionError(f"{f.source}: {where}: expected [x_m, y_m], got {quote(item)}")
         out.append((float(item[0]), float(item[1])))
     return out
 
@@ -310,7 +354,7 @@ def _segment(where: str, item: Any, source: str) -> list[T.Segment]:
     if not isinstance(item, dict) or len(item) != 1:
         raise MissionError(
             f"{source}: {where}: expected one of line, circle, eight, lemniscate, hold, turn, "
-            f"polyline with its fields, got {item!r}")
+            f"polyline with its fields, got {quote(item)}")
     kind, body = next(iter(item.items()))
     f = _Fields(body, f"{where}.{kind}", source)
     seg: list[T.Segment]
@@ -347,7 +391,7 @@ def _segment(where: str, item: Any, source: str) -> list[T.Segment]:
                          final_heading=_maybe_deg(f, "final_heading_deg"))
     else:
         raise MissionError(
-            f"{source}: {where}: unknown segment {kind!r}; expected line, circle, eight, "
+            f"{source}: {where}: unknown segment {quote(kind)}; expected line, circle, eight, "
             "lemniscate, hold, turn or polyline")
     f.done()
     return seg
@@ -396,18 +440,18 @@ def parse_mission(data: Any, source: str = "<mission>") -> Mission:
     if t0 < MIN_T0_S:
         top.fail("t0_s", f"expected a control period of at least {MIN_T0_S} s: it is a whole "
                  "multiple of the robots' SIP cycle (0.1 s on a P3-DX: 0.1, 0.2, ..., 1.0), "
-                 f"got {t0!r}")
+                 f"got {quote(t0)}")
     paper = top.number("paper_error_mm", None, positive=True)
 
     robots = []
     for where, item in top.items("robots", MAX_ROBOTS):
         r = _Fields(item, where, source)
-        robots.append(RobotSpec(r.text("name"), _pose(r.sub("start")),
+        robots.append(RobotSpec(r.name("name"), _pose(r.sub("start")),
                                 r.text("url", None, longest=MAX_TEXT_CHARS)))
         r.done()
     names = [r.name for r in robots]
     if len(set(names)) != len(names):
-        top.fail("robots", f"robot names must be unique, got {names}")
+        top.fail("robots", f"robot names must be unique, got {quote(names)}")
     if len(robots) < 2:
         top.fail("robots", "a formation needs at least 2 robots (leader first)")
     n = len(robots)
@@ -472,16 +516,16 @@ def parse_mission(data: Any, source: str = "<mission>") -> Mission:
             if (not isinstance(item, list) or len(item) != 6
                     or not all(isinstance(v, int | float) and v > 0 for v in item)):
                 raise MissionError(f"{source}: {where}: expected a list of 6 factors > 0, "
-                                   f"got {item!r}")
+                                   f"got {quote(item)}")
             scale.append(tuple(float(v) for v in item))
         if len(scale) != n:
             emu.fail("theta_scale", f"expected one list per robot ({n}), got {len(scale)}")
     emulator = EmulatorConfig(
         theta_scale=tuple(scale),
-        latency_cycles=int(emu.number("latency_cycles", 0, lo=0, hi=10)),
+        latency_cycles=emu.integer("latency_cycles", 0, lo=0, hi=10),
         velocity_noise_mps=emu.number("velocity_noise_mps", 0.0, lo=0, hi=1.0),
         slip=emu.number("slip", 0.0, lo=0, hi=0.5),
-        seed=int(emu.number("seed", 1)),
+        seed=emu.integer("seed", 1, lo=0, hi=2**32 - 1),
     )
     emu.done()
     top.done()

@@ -187,19 +187,10 @@ def load_world(path: str | Path) -> WorldSpec:
 
     Errors name the file and the field.
     """
-    import yaml
+    from p3dx.safe_yaml import load_file
 
     path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise WorldError(f"{path}: cannot read: {exc.strerror or exc}") from None
-    except UnicodeDecodeError:
-        raise WorldError(f"{path}: expected UTF-8 text") from None
-    try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        raise WorldError(f"{path}: not valid YAML: {exc}") from None
+    data, _ = load_file(path, WorldError, "world file")
     try:
         return world_from_mapping(data, path.parent)
     except WorldError as exc:

@@ -11,10 +11,12 @@ from collections.abc import Mapping
 from dataclasses import dataclass, fields
 from typing import Any
 
+from p3dx.errors import InputError
+
 __all__ = ["Faults", "WorldError"]
 
 
-class WorldError(ValueError):
+class WorldError(InputError):
     """A bad world file or robot/fault value: says where and what was expected."""
 
 

@@ -39,7 +39,10 @@ from typing import Any
 
 import yaml
 
+from p3dx.errors import InputError
 from p3dx.paths import fixture
+from p3dx.safe_yaml import MAX_FILE_BYTES, YamlLimitError, quote
+from p3dx.safe_yaml import Loader as SafeYamlLoader
 
 __all__ = [
     "BUILTIN_SUBTYPES",
@@ -65,7 +68,7 @@ _MAX_SONARS = 128
 # Errors
 
 
-class ParamsError(ValueError):
+class ParamsError(InputError):
     """A bad parameter file or value: ``file:line: key: what was expected, got what``."""
 
     def __init__(
@@ -134,12 +137,12 @@ def _describe(value: object) -> str:
     if isinstance(value, bool):
         return f"a boolean ({str(value).lower()})"
     if isinstance(value, str):
-        return repr(value)
+        return quote(value)
     if isinstance(value, dict):
         return "a mapping"
     if _is_sequence(value):
         return f"a list of {len(value)}"  # type: ignore[arg-type]
-    return repr(value)
+    return quote(value)
 
 
 def _is_sequence(value: object) -> bool:
@@ -154,7 +157,10 @@ def _is_sequence(value: object) -> bool:
 def _finite(value: object, what: str = "a number") -> float:
     if isinstance(value, bool) or not isinstance(value, numbers.Real):
         raise _Problem(f"expected {what}, got {_describe(value)}")
-    result = float(value)
+    try:
+        result = float(value)
+    except OverflowError:
+        raise _Problem(f"expected {what}, got {quote(value)} (too large)") from None
     if not math.isfinite(result):
         raise _Problem(f"expected {what}, got {result}")
     return result
@@ -505,9 +511,16 @@ def load_params(path: str | Path, base: RobotParams | None = None) -> RobotParam
             path=path,
         )
     try:
-        raw = path.read_bytes()
+        with path.open("rb") as f:
+            raw = f.read(MAX_FILE_BYTES + 1)
     except OSError as error:
         raise ParamsError(f"cannot read the file: {error.strerror or error}", path=path) from None
+    if len(raw) > MAX_FILE_BYTES:
+        raise ParamsError(f"larger than {MAX_FILE_BYTES // 1024} KiB: not a parameter file",
+                          path=path)
+    if b"\0" in raw:
+        raise ParamsError("a binary file, not a parameter file (YAML or ARIA .p text)",
+                          path=path)
     if suffix == ".p":
         # ARIA files are ASCII; latin-1 maps every byte, so odd bytes in comments do no harm.
         return _load_aria(path, raw.decode("latin-1"), base)
@@ -537,7 +550,7 @@ def _resolve_base(
         raise ParamsError(f"{how_to_fix}; known subtypes: {known}", path=path)
     key, value, line = tried[0]
     raise ParamsError(
-        f"no built-in parameters for {value!r} to start from ({how_to_fix}); "
+        f"no built-in parameters for {quote(value)} to start from ({how_to_fix}); "
         f"known subtypes: {known}",
         path=path,
         key=key,
@@ -548,20 +561,16 @@ def _resolve_base(
 # ---- YAML
 
 
-class _YamlLoader(yaml.SafeLoader):
-    """SafeLoader that also reads ``1e-5`` as a float, as YAML 1.2 does (1.1 wants ``1.0e-5``)."""
-
-
-_YamlLoader.add_implicit_resolver(
-    "tag:yaml.org,2002:float",
-    re.compile(r"^[-+]?[0-9][0-9_]*(?:\.[0-9_]*)?[eE][-+]?[0-9]+$"),
-    list("-+0123456789"),
-)
+class _YamlLoader(SafeYamlLoader):
+    """The project's loader (`p3dx.safe_yaml`: limits on depth, aliases, sizes; ``1e-5`` is a
+    float, as in YAML 1.2)."""
 
 
 def _load_yaml(path: Path, text: str, base: RobotParams | None) -> RobotParams:
     try:
         root = yaml.compose(text, Loader=_YamlLoader)
+    except YamlLimitError as error:
+        raise ParamsError(error.problem, path=path, line=error.line) from None
     except yaml.MarkedYAMLError as error:
         mark = error.problem_mark or error.context_mark
         problem = error.problem or error.context or "cannot parse"
@@ -594,7 +603,9 @@ def _load_yaml(path: Path, text: str, base: RobotParams | None) -> RobotParams:
         if key not in _FIELDS:
             close = difflib.get_close_matches(key, _ALL_FIELDS, n=1)
             hint = f"; did you mean {close[0]!r}?" if close else "; see fixtures/params/p3dx.yaml"
-            raise ParamsError(f"unknown key {key!r}{hint}", path=path, key=key, line=line)
+            shown = key if len(key) <= 64 else quote(key)
+            raise ParamsError(f"unknown key {quote(key)}{hint}", path=path, key=shown,
+                              line=line)
         if key in nodes:
             first = nodes[key][0].start_mark.line + 1
             raise ParamsError(f"given twice (first at line {first})", path=path, key=key, line=line)
@@ -692,9 +703,9 @@ def _aria_number(token: str) -> float:
     try:
         value = float(token)
     except ValueError:
-        raise _Problem(f"expected a number, got {token!r}") from None
+        raise _Problem(f"expected a number, got {quote(token)}") from None
     if not math.isfinite(value):
-        raise _Problem(f"expected a finite number, got {token!r}")
+        raise _Problem(f"expected a finite number, got {quote(token)}")
     return value
 
 
@@ -714,7 +725,7 @@ def _load_aria(path: Path, text: str, base: RobotParams | None) -> RobotParams:
         if stripped.startswith("["):
             if not stripped.endswith("]") or len(stripped) < 3:
                 raise ParamsError(
-                    f"expected a section header like [General settings], got {stripped!r}",
+                    f"expected a section header like [General settings], got {quote(stripped)}",
                     path=path,
                     line=number,
                 )
@@ -727,7 +738,7 @@ def _load_aria(path: Path, text: str, base: RobotParams | None) -> RobotParams:
                 # lines; ARIA itself ignores them.
                 continue
             raise ParamsError(
-                f"expected 'Key value', 'Section Name' or '[Section]', got {stripped!r}",
+                f"expected 'Key value', 'Section Name' or '[Section]', got {quote(stripped)}",
                 path=path,
                 line=number,
             )
@@ -747,7 +758,8 @@ def _load_aria(path: Path, text: str, base: RobotParams | None) -> RobotParams:
             if lowered == "sonarunit":
                 # SonarUnit N x_mm y_mm th_deg [MTX board fields, ignored]
                 if len(args) < 4:
-                    raise _Problem(f"expected 'SonarUnit N x_mm y_mm th_deg', got {stripped!r}")
+                    raise _Problem("expected 'SonarUnit N x_mm y_mm th_deg', got "
+                                   f"{quote(stripped)}")
                 index = _aria_number(args[0])
                 if index != int(index) or not 0 <= index < _MAX_SONARS:
                     raise _Problem(f"expected a sonar number 0..{_MAX_SONARS - 1}, got {args[0]}")
@@ -761,7 +773,7 @@ def _load_aria(path: Path, text: str, base: RobotParams | None) -> RobotParams:
                 count = _aria_number(args[0]) if len(args) == 1 else -1.0
                 if count != int(count) or not 0 <= count <= _MAX_SONARS:
                     raise _Problem(
-                        f"expected a sonar count 0..{_MAX_SONARS}, got {' '.join(args)!r}"
+                        f"expected a sonar count 0..{_MAX_SONARS}, got {quote(' '.join(args))}"
                     )
                 sonar_num = (int(count), number)
                 continue
@@ -769,7 +781,7 @@ def _load_aria(path: Path, text: str, base: RobotParams | None) -> RobotParams:
             if spec is None:
                 continue  # an ARIA key we do not use (laser, IR, GPS, ...)
             if len(args) != 1:
-                got = "nothing" if not args else repr(" ".join(args))
+                got = "nothing" if not args else quote(" ".join(args))
                 raise _Problem(f"expected one value, got {got}")
             if spec.text:
                 value: Any = args[0]

@@ -21,18 +21,8 @@ def fixture(*parts: str) -> Path:
 
 
 def read_yaml(path: str | Path, error: type[Exception], what: str) -> tuple[object, Path]:
-    """Parse a YAML file; a missing file or bad YAML raises ``error`` with one line naming the
-    file (and the line, where YAML knows it)."""
-    import yaml
+    """Parse a YAML file with the project's limits (`p3dx.safe_yaml`); a missing, binary,
+    oversized or bad file raises ``error`` with one line naming the file (and the line)."""
+    from p3dx.safe_yaml import load_file
 
-    p = Path(path)
-    try:
-        text = p.read_text()
-    except OSError as exc:
-        raise error(f"{p}: cannot read the {what} ({exc.strerror})") from None
-    try:
-        return yaml.safe_load(text), p
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        where = f":{mark.line + 1}" if mark is not None else ""
-        raise error(f"{p}{where}: not valid YAML ({getattr(exc, 'problem', exc)})") from None
+    return load_file(path, error, what)

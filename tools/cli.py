@@ -13,6 +13,7 @@ import importlib
 import sys
 
 from p3dx import __version__
+from p3dx.errors import EXIT_FAILURE, EXIT_INPUT, InputError
 
 # name -> (module in p3dx.tools, one-line help)
 SUBCOMMANDS: dict[str, tuple[str, str]] = {
@@ -69,13 +70,15 @@ def main(argv: list[str] | None = None) -> int:
         return 130
     except BrokenPipeError:
         return 0
-    except ToolError as exc:
+    except (ToolError, InputError) as exc:
+        # Bad input (a file, an option, a URL): the user's to fix (p3dx.errors).
         print(f"p3dx {args.command}: {exc}", file=sys.stderr)
-        return 2
+        return EXIT_INPUT
     except (OSError, ValueError) as exc:
-        # Bad files, ports and values are the user's to fix: one line, no traceback.
+        # A failure while running (a port that fails, a robot that does not answer): one
+        # line, no traceback.
         print(f"p3dx {args.command}: {exc}", file=sys.stderr)
-        return 1
+        return EXIT_FAILURE
 
 
 if __name__ == "__main__":

@@ -105,13 +105,10 @@ def resolve(args: argparse.Namespace) -> tuple[str, Any]:
     bus = BusConfig()
     security, base = None, Path(".")
     if args.config:
+        from p3dx.safe_yaml import load_file
+
         path = Path(args.config)
-        try:
-            data = yaml.safe_load(path.read_text())
-        except OSError as exc:
-            raise ToolError(f"{path}: cannot read ({exc.strerror})") from None
-        except yaml.YAMLError as exc:
-            raise ToolError(f"{path}: not valid YAML ({getattr(exc, 'problem', exc)})") from None
+        data, _ = load_file(path, ToolError, "config")
         try:
             if isinstance(data, dict) and "robot" in data:
                 d = parse_daemon_config(data, str(path), path.parent)
@@ -382,10 +379,9 @@ def _running_mission(w: Watcher, timeout: float) -> tuple[str, list[Any]]:
 
 def _formation(args: argparse.Namespace, w: Watcher, sender: str) -> int:
     FL = w.FL
-    try:
-        shape = yaml.safe_load(args.shape)
-    except yaml.YAMLError as exc:
-        raise ToolError(f"shape: not valid YAML ({getattr(exc, 'problem', exc)})") from None
+    from p3dx.safe_yaml import load
+
+    shape = load(args.shape, "shape", ToolError)
     if not isinstance(shape, dict):
         raise ToolError("shape: expected a mapping such as {column: {spacing_m: 0.8}}")
     mission_id, states = _running_mission(w, args.timeout)

@@ -11,6 +11,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from p3dx.errors import InputError
 from p3dx.fleet.messages import NAME_RE
 from p3dx.fleet.security import SecurityConfig, SecurityError, check_exposure, parse_security
 from p3dx.fleet.security import zenoh_security as _zenoh_security
@@ -19,7 +20,7 @@ from p3dx.fleet.security import zenoh_security as _zenoh_security
 # Configuration
 
 
-class ConfigError(ValueError):
+class ConfigError(InputError):
     """A daemon or fleet config that does not say what it must; names file and field."""
 
 

@@ -5,8 +5,6 @@ from __future__ import annotations
 
 from typing import Any
 
-import yaml
-
 from p3dx.control.mission import Mission, MissionError, parse_mission
 from p3dx.fleet.messages import (
     MAX_MISSION_NODES,
@@ -40,10 +38,11 @@ def mission_data(text: str, source: str) -> Any:
     """The YAML of a mission sent over the network, with size checks; MissionError."""
     if len(text) > MAX_MISSION_YAML:
         raise MissionError(f"{source}: mission YAML longer than {MAX_MISSION_YAML} characters")
-    try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        raise MissionError(f"{source}: not valid YAML ({getattr(exc, 'problem', exc)})") from None
+    from p3dx.safe_yaml import load
+
+    # The project's one loader: depth, alias and integer limits while parsing.
+    data = load(text, source, MissionError, max_bytes=MAX_MISSION_YAML,
+                max_nodes=MAX_MISSION_NODES)
     if _count_nodes(data, MAX_MISSION_NODES) > MAX_MISSION_NODES:
         raise MissionError(f"{source}: mission YAML has more than {MAX_MISSION_NODES} nodes")
     return data
