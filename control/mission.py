@@ -88,10 +88,16 @@ class ControllerConfig:
     kw: float = 0.8
     #: alpha_d follows the reference heading (steadier) or the measured leader heading (paper)
     heading_source: Literal["reference", "leader"] = "reference"
-    #: command limits of the mission, below the robot's own (its config's maxima apply too)
-    v_max_mps: float = 0.75
-    w_max_dps: float = 100.0
-    #: the offset point's speed toward its place is bounded by this (transients)
+    #: command limits of the mission below the robot's own (None: the robot's, from its
+    #: CONFIG packet or params; the smaller applies)
+    v_max_mps: float | None = None
+    #: the turn-rate bound is the controller's own, below the robot's 300 deg/s: in transients
+    #: the velocity map asks for |eta|/a rad/s, and above ~120 deg/s the metre-scale start
+    #: errors drive a limit cycle (exp-line: 147 mm at 150 deg/s, 0.6 mm at 100; measured)
+    w_max_dps: float | None = 100.0
+    #: the offset point's speed toward its place is bounded by this in transients, or by what
+    #: its place needs plus POINT_SPEED_HEADROOM_MPS where that is more: a bound for
+    #: metre-scale errors that never cuts into what the reference needs
     point_speed_max_mps: float = 0.6
     #: estimate the command latency online and control past it (control/latency.py)
     latency_compensation: bool = True
@@ -379,8 +385,10 @@ def _segment(where: str, item: Any, source: str) -> list[T.Segment]:
                             kind=f.text("kind", "gerono", choices=("gerono", "bernoulli")),  # type: ignore[arg-type]
                             heading=_maybe_deg(f, "heading_deg"), centre=_maybe_xy(f, "centre"))]
     elif kind == "hold":
+        rate = f.number("turn_rate_dps", None, positive=True)
         seg = [T.Hold(f.number("duration_s", lo=0), heading=_maybe_deg(f, "heading_deg"),
-                      position=_maybe_xy(f, "position"))]
+                      position=_maybe_xy(f, "position"),
+                      turn_rate=None if rate is None else math.radians(rate))]
     elif kind == "turn":
         seg = [T.Turn(math.radians(f.number("heading_deg")), f.number("duration_s", positive=True))]
     elif kind == "polyline":
@@ -429,6 +437,27 @@ def _shape(f: _Fields, n: int) -> F.Shape:
     g.done()
     f.used.add(kind)
     return shape
+
+
+#: A hold with a new heading turns the formation round the leader (module doc of
+#: control/feasibility.py): unless the file sets turn_rate_dps, at a peak rate that moves the
+#: farthest follower's place at HOLD_SWING_MPS and turns at most HOLD_TURN_RATE_RADPS.
+HOLD_SWING_MPS = 0.3
+HOLD_TURN_RATE_RADPS = 0.5
+
+
+def _plan_hold_turns(reference: T.Reference, changes: Sequence[FormationChange]) -> T.Reference:
+    """The reference with each hold's heading change planned as a turn on the spot."""
+    reach = max(float(np.max(c.shape.l)) if len(c.shape.l) else 0.0 for c in changes)
+    rate = min(HOLD_TURN_RATE_RADPS, HOLD_SWING_MPS / reach) if reach > 0 else \
+        HOLD_TURN_RATE_RADPS
+    segments = [dataclasses.replace(s, turn_rate=rate)
+                if isinstance(s, T.Hold) and s.heading is not None and s.turn_rate is None else s
+                for s in reference.segments]
+    if all(a is b for a, b in zip(segments, reference.segments, strict=True)):
+        return reference
+    start, heading = reference.placed_from
+    return T.Reference(segments, start=start, heading=heading)
 
 
 def parse_mission(data: Any, source: str = "<mission>") -> Mission:
@@ -485,6 +514,7 @@ def parse_mission(data: Any, source: str = "<mission>") -> Mission:
             raise MissionError(f"{source}: {where}.shape: {exc}") from None
         changes.append(FormationChange(t_s, shape, c.number("blend_s", 4.0, lo=0)))
         c.done()
+    reference = _plan_hold_turns(reference, changes)
     if changes[0].t_s != 0:
         top.fail("formation", "the first entry must be at t_s: 0")
     if any(b.t_s <= a.t_s for a, b in zip(changes, changes[1:], strict=False)):
@@ -500,7 +530,7 @@ def parse_mission(data: Any, source: str = "<mission>") -> Mission:
         kw=gains.number("kw", 0.8, positive=True, hi=1.0),
         heading_source=ctrl.text("heading_source", "reference",  # type: ignore[arg-type]
                                  choices=("reference", "leader")),
-        v_max_mps=ctrl.number("v_max_mps", 0.75, positive=True),
+        v_max_mps=ctrl.number("v_max_mps", None, positive=True),
         w_max_dps=ctrl.number("w_max_dps", 100.0, positive=True),
         point_speed_max_mps=ctrl.number("point_speed_max_mps", 0.6, positive=True),
         latency_compensation=ctrl.flag("latency_compensation", True),
@@ -545,6 +575,10 @@ def load_mission(path: str | Path) -> Mission:
 
 #: Samples per block of the controller's reference tables (see MissionController._block).
 _BLOCK = 256
+#: What the offset point may move faster than its place, to close an error (m/s).
+POINT_SPEED_HEADROOM_MPS = 0.15
+#: The `paper` law's command bound when the mission sets none (m/s).
+PAPER_LAW_V_MAX_MPS = 0.75
 
 
 @dataclass
@@ -577,8 +611,14 @@ class MissionController:
         self.theta = np.asarray(theta, float)
         self.a = np.asarray(a, float)
         c = mission.controller
-        self.v_max = np.minimum(np.asarray(v_max, float), c.v_max_mps)
-        self.w_max = np.minimum(np.asarray(w_max, float), math.radians(c.w_max_dps))
+        v_cap = c.v_max_mps
+        if v_cap is None:
+            # The paper law keeps the bound its figures were measured with: above it, its
+            # lagging transients on exp-line settle at 98 mm instead of 65 (measured).
+            v_cap = PAPER_LAW_V_MAX_MPS if c.law == "paper" else math.inf
+        self.v_max = np.minimum(np.asarray(v_max, float), v_cap)
+        self.w_max = np.minimum(np.asarray(w_max, float),
+                                math.inf if c.w_max_dps is None else math.radians(c.w_max_dps))
         self.kx, self.ky, self.ku, self.kw = c.kx, c.ky, c.ku, c.kw
         self.law = c.law
         self._posture: PostureController | None = None
@@ -619,13 +659,25 @@ class MissionController:
 
     def _heading_of(self, t: FloatArray) -> FloatArray:
         """The reference heading averaged over t +- heading_smoothing_s (the reference is known
-        ahead, so the average has no lag: on a line or an arc it is the heading itself)."""
+        ahead, so the average has no lag: on a line or an arc it is the heading itself).
+
+        The average never reaches across the reference stopping or starting: the window
+        narrows, symmetrically, to the samples of the same phase (moving or stopped) as t.
+        So the followers' places do not start to swing round the leader before the reference
+        has stopped (a turn in a stop is a transition, left out of steady state), nor keep
+        swinging once it moves again."""
         h = self.m.controller.heading_smoothing_s
         if h <= 0:
             return np.asarray(self.m.reference.sample(t).psi, float)
-        psi = np.unwrap(np.asarray(self.m.reference.sample(t[:, None] + self._window * h).psi),
-                        axis=1)
-        return np.remainder(psi.mean(axis=1) + np.pi, 2 * np.pi) - np.pi
+        ref = self.m.reference.sample(t[:, None] + self._window * h)
+        psi = np.unwrap(np.asarray(ref.psi), axis=1)
+        moving = np.asarray(ref.moving)
+        same = moving == moving[:, len(self._window) // 2][:, None]
+        # Symmetric: a pair of offsets counts only if both sides are in the phase, so that
+        # the window narrows to the sample itself at the stop and the heading does not jump.
+        same &= same[:, ::-1]
+        mean = (psi * same).sum(axis=1) / same.sum(axis=1)
+        return np.remainder(mean + np.pi, 2 * np.pi) - np.pi
 
     def _tabulate(self) -> None:
         """Forget the reference tables (a new reference): they are built again on demand."""
@@ -647,6 +699,21 @@ class MissionController:
                 del self._blocks[old]
             self._blocks[b] = block
         return block
+
+    def plan(self, ts: FloatArray) -> FloatArray:
+        """The desired places ``(K, N, 2)`` of every robot at times ``ts``, with the formation
+        turned by the reference heading as the step turns it (control/feasibility.py checks
+        this plan against the robots' limits)."""
+        ts = np.asarray(ts, float)
+        out = np.empty((len(ts), self.m.n_robots, 2))
+        for start in range(0, len(ts), _BLOCK):
+            t = ts[start:start + _BLOCK]
+            ref = self.m.reference.sample(t)
+            heading = self._heading_of(t)
+            lead = np.stack([np.asarray(ref.x, float), np.asarray(ref.y, float)], axis=-1)
+            for j, tj in enumerate(t):
+                out[start + j] = F.desired_positions(lead[j], heading[j], self.m.shape_at(tj))
+        return out
 
     def formation_heading(self, t: float) -> float:
         return float(self._reference_at(t)[2])
@@ -711,7 +778,9 @@ class MissionController:
         # point then heads for its place at a speed the robot has, and the velocity map gives
         # body velocities in proportion.
         speed = np.hypot(eta[:, 0], eta[:, 1])
-        eta *= np.minimum(1.0, self.eta_max / np.maximum(speed, 1e-12))[:, None]
+        need = np.hypot(*(F.phi_inv(zd_next) - F.phi_inv(zd)).T) / t0
+        cap = np.maximum(self.eta_max, need + POINT_SPEED_HEADROOM_MPS)
+        eta *= np.minimum(1.0, cap / np.maximum(speed, 1e-12))[:, None]
         ud, wd = F.velocity_map(eta, s[:, 2], self.a)
         mode = "track"
         goal = self._goal(k + 1 + math.ceil(delay))

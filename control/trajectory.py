@@ -366,21 +366,39 @@ class _ArcTable:
 @dataclass(frozen=True)
 class Hold:
     """Stand still for ``duration`` s at ``position`` (default the previous end) with
-    ``heading`` (default the previous heading). Not moving."""
+    ``heading`` (default the previous heading). Not moving.
+
+    With ``turn_rate`` (rad/s, peak) a new heading is reached by turning on the spot the
+    shorter way, with a smoothstep profile as in :class:`Turn`, over 1.5 * angle / turn_rate
+    (or the whole hold, if that is shorter); without it the heading jumps at the start."""
 
     duration: float
     heading: float | None = None
     position: tuple[float, float] | None = None
+    turn_rate: float | None = None
 
     def _place(self, start: tuple[float, float], heading: float) -> _Placed:
         duration = _nonnegative(self.duration, "Hold.duration")
         x0, y0 = start if self.position is None else _xy(self.position, "Hold.position")
         h = heading if self.heading is None else float(wrap_angle(self.heading))
+        delta = float(wrap_angle(h - heading))
+        if self.turn_rate is None or delta == 0.0 or duration == 0.0:
 
-        def evaluate(tau: FloatArray) -> _Kinematics:
-            return _hold_at(x0, y0, h, tau)
+            def evaluate(tau: FloatArray) -> _Kinematics:
+                return _hold_at(x0, y0, h, tau)
 
-        return _Placed(duration, False, evaluate, (x0, y0), h)
+            return _Placed(duration, False, evaluate, (x0, y0), h)
+        rate = _positive(self.turn_rate, "Hold.turn_rate")
+        turn = min(duration, 1.5 * abs(delta) / rate)
+        h0 = heading
+
+        def turning(tau: FloatArray) -> _Kinematics:
+            s = np.clip(tau / turn, 0.0, 1.0)
+            x, y, vx, vy, _, _ = _hold_at(x0, y0, 0.0, tau)
+            psi = wrap_angle(h0 + delta * s * s * (3.0 - 2.0 * s))
+            return x, y, vx, vy, psi, 6.0 * delta * s * (1.0 - s) / turn
+
+        return _Placed(duration, False, turning, (x0, y0), float(wrap_angle(h0 + delta)))
 
 
 @dataclass(frozen=True)
@@ -484,6 +502,8 @@ class Reference:
         pos = _xy(start, "Reference start")
         h = float(wrap_angle(heading))
         self.start_pose = (pos[0], pos[1], h)
+        #: the start and heading the segments were placed from (to place others alike)
+        self.placed_from = (pos, h)
         placed: list[_Placed] = []
         for i, seg in enumerate(segments):
             place = getattr(seg, "_place", None)

@@ -18,6 +18,7 @@ from p3dx.errors import EXIT_FAILURE, EXIT_INPUT, InputError
 # name -> (module in p3dx.tools, one-line help)
 SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "run": ("run", "run a formation mission (emulated robots by default)"),
+    "check": ("check", "is a mission feasible for its robots (speeds, accelerations, distances)"),
     "emulate": ("emulate", "serve emulated Pioneer 3-DX robots on TCP ports and pseudo-terminals"),
     "info": ("info", "connect to a robot and print its identity, config and battery"),
     "decode": ("decode", "decode a raw serial capture, hex dump or MCAP log into JSON lines"),

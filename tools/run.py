@@ -72,6 +72,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--params", metavar="FILE",
                    help="robot parameters (YAML or ARIA .p), e.g. theta from p3dx calibrate; "
                         "emulated robots are built from them too")
+    p.add_argument("--force", action="store_true",
+                   help="run a mission that p3dx check finds infeasible for its robots")
 
 
 def resolve_mission(args: argparse.Namespace) -> Mission:
@@ -393,6 +395,15 @@ def print_table(mission: Mission, metrics: dict[str, Any], kind: str, info: dict
 
 def run(args: argparse.Namespace) -> int:
     mission = resolve_mission(args)
+    if not getattr(args, "force", False):
+        from p3dx.tools.check import feasibility
+
+        verdict = feasibility(mission, load_robot_params(args))
+        if not verdict.ok:
+            print(f"p3dx run: {verdict.message(mission.source)}\n"
+                  "  (p3dx check shows what each robot needs; --force runs it anyway)",
+                  file=sys.stderr)
+            return 1
     if args.plot:
         from p3dx.tools.extras import require
 

@@ -1,0 +1,180 @@
+"""`p3dx check`: a mission's needs along its whole length against its robots' limits, and
+`p3dx run` refusing what the robots cannot do (issue 10)."""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import io
+import json
+import subprocess
+import threading
+
+import pytest
+import yaml
+
+from p3dx.control.feasibility import RobotLimits, check_mission
+from p3dx.control.mission import load_mission, parse_mission
+from p3dx.params import builtin_params
+from p3dx.paths import fixture
+from p3dx.tools import cli
+
+BUNDLED = sorted(p.stem for p in fixture("missions").glob("*.yaml"))
+P3DX = builtin_params("p3dx-sh")
+
+
+def p3dx(*argv: str) -> subprocess.CompletedProcess[str]:
+    """The ``p3dx`` command in this process (a new interpreter per call costs seconds)."""
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        code = cli.main(list(argv))
+    return subprocess.CompletedProcess(argv, code, out.getvalue(), err.getvalue())
+
+
+def verdict(data: dict, params=P3DX):
+    mission = parse_mission(data, "m.yaml")
+    return check_mission(mission, [RobotLimits.of(mission, params)] * mission.n_robots)
+
+
+def sim_line() -> dict:
+    return yaml.safe_load(fixture("missions", "sim-line.yaml").read_text())
+
+
+@pytest.mark.parametrize("name", BUNDLED)
+def test_every_bundled_mission_is_feasible(name: str) -> None:
+    mission = load_mission(fixture("missions", f"{name}.yaml"))
+    result = check_mission(mission, [RobotLimits.of(mission, P3DX)] * mission.n_robots)
+    assert result.ok, result.message(mission.source)
+
+
+def test_needs_are_those_of_the_reference() -> None:
+    # On a straight line at 0.3 m/s in a fixed triangle every place moves at 0.3 m/s, without
+    # turning, once the shape changes are over; the leader's wheels turn at 0.3 m/s.
+    data = sim_line()
+    data["formation"] = data["formation"][:1]
+    result = verdict(data)
+    assert result.ok
+    for name in ("r1", "r2", "r3"):
+        speed, _, limit = result.peaks[name]["point_speed"]
+        assert speed == pytest.approx(0.3, abs=1e-6)
+        assert limit == pytest.approx(0.9 * P3DX.trans_vel_max_mps)
+        assert result.peaks[name]["turn_rate"][0] < 1e-6
+    # Followers 1.25 m from the leader, 60 deg apart: 1.25 m from each other too.
+    assert result.peaks["r2"]["distance"][0] == pytest.approx(1.25, abs=1e-3)
+
+
+def test_a_turn_in_place_moves_the_followers_round_the_leader() -> None:
+    # A hold with a heading: the leader turns on the spot, the followers' places swing round
+    # it at l times the formation's turn rate. Fast enough, that is infeasible.
+    data = sim_line()
+    data["formation"] = data["formation"][:1]
+    data["reference"]["segments"] = [{"line": {"speed_mps": 0.3, "duration_s": 20}},
+                                     {"turn": {"heading_deg": 180, "duration_s": 2.0}},
+                                     {"hold": {"duration_s": 38}}]
+    result = verdict(data)
+    assert not result.ok
+    what = {(v.robot, v.quantity) for v in result.violations}
+    assert ("r2", "controlled point's speed") in what
+    assert all(v.robot != "r1" for v in result.violations)  # the leader turns on its axle
+    assert all(19.85 <= v.t_s <= 22.2 for v in result.violations)
+    slow = sim_line()
+    slow["formation"] = slow["formation"][:1]
+    slow["reference"]["segments"] = [{"line": {"speed_mps": 0.3, "duration_s": 20}},
+                                     {"turn": {"heading_deg": 180, "duration_s": 20.0}},
+                                     {"hold": {"duration_s": 20}}]
+    assert verdict(slow).ok
+
+
+def test_too_fast_and_too_close_are_named_with_time_robot_and_limit() -> None:
+    data = sim_line()
+    data["reference"]["segments"] = [{"line": {"speed_mps": 0.5, "duration_s": 10}},
+                                     {"line": {"speed_mps": 1.3, "duration_s": 50}}]
+    result = verdict(data)
+    first = next(v for v in result.violations if v.robot == "r1"
+                 and v.quantity == "controlled point's speed")
+    assert first.t_s == pytest.approx(10.0, abs=0.15)
+    # The speed steps at 10 s: 8 m/s^2 over that control period, which no robot has.
+    step = next(v for v in result.violations if v.robot == "r1"
+                and v.quantity == "controlled point's acceleration")
+    assert step.t_s == pytest.approx(10.0, abs=0.15)
+    assert step.needed == pytest.approx(8.0, rel=0.01)
+    assert first.limit == pytest.approx(1.08)
+    assert "r1 at t = 10.0 s: needs a controlled point's speed of 1.3 m/s, the limit is at " \
+           "most 1.08 m/s" in result.message("m.yaml")
+    close = sim_line()
+    close["formation"][2]["shape"] = {"triangle": {"l2_m": 0.75, "l3_m": 0.75,
+                                                   "theta_f_deg": 30}}
+    result = verdict(close)
+    names = {(v.robot, v.quantity) for v in result.violations}
+    assert names == {("r2", "distance to the nearest robot"),
+                     ("r3", "distance to the nearest robot")}
+    assert 40.0 < result.violations[0].t_s < 44.0  # while the last change blends
+
+
+def test_the_missions_own_command_limit_counts() -> None:
+    data = sim_line()
+    data["controller"]["v_max_mps"] = 0.3
+    result = verdict(data)
+    assert not result.ok
+    assert all(v.limit == pytest.approx(0.27) for v in result.violations
+               if v.quantity == "forward speed")
+
+
+def test_cli_exit_codes_and_json(tmp_path) -> None:
+    ok = p3dx("check", "exp-right-angle", "--json")
+    assert ok.returncode == 0, ok.stderr
+    body = json.loads(ok.stdout)
+    assert body["feasible"] is True and set(body["robots"]) == {"r1", "r2", "r3"}
+    fast = sim_line()
+    fast["reference"]["segments"][0]["line"]["speed_mps"] = 1.3
+    path = tmp_path / "fast.yaml"
+    path.write_text(yaml.safe_dump(fast))
+    bad = p3dx("check", str(path))
+    assert bad.returncode == 1
+    assert "INFEASIBLE" in bad.stdout and "fast.yaml: infeasible" in bad.stdout
+    assert "r1 at t = 0.0 s: needs a controlled point's speed of 1.3 m/s" in bad.stdout
+    missing = p3dx("check", str(tmp_path / "none.yaml"))
+    assert missing.returncode == 2 and "none.yaml" in missing.stderr
+    period = dict(fast, t0_s=0.15)
+    path.write_text(yaml.safe_dump(period))
+    wrong = p3dx("check", str(path))
+    assert wrong.returncode == 2 and "0.1, 0.2, 0.3" in wrong.stderr
+
+
+def test_run_refuses_an_infeasible_mission_unless_forced(tmp_path) -> None:
+    fast = sim_line()
+    fast["reference"]["segments"][0]["line"]["speed_mps"] = 1.3
+    path = tmp_path / "fast.yaml"
+    path.write_text(yaml.safe_dump(fast))
+    refused = p3dx("run", str(path), "--duration", "2")
+    assert refused.returncode == 1
+    assert "fast.yaml: infeasible" in refused.stderr and "--force" in refused.stderr
+    assert "needs a controlled point's speed of 1.3 m/s" in refused.stderr
+    assert refused.stdout == ""  # nothing ran
+    forced = p3dx("run", str(path), "--duration", "2", "--force", "--json")
+    assert forced.returncode == 0, forced.stderr
+    assert json.loads(forced.stdout)["mission"] == "sim-line"
+
+
+def test_limits_from_the_live_robots_config_packet() -> None:
+    # A robot whose FLASH says TransVelMax 250 mm/s: sim-line's 300 mm/s is too fast for it
+    # (read from its CONFIG packet over TCP), while the params' 1.2 m/s would allow it.
+    from p3dx.emulator import RobotSpec, Server, World
+    from p3dx.tools.check import feasibility
+
+    mission = load_mission(fixture("missions", "sim-line.yaml"))
+    slow = dataclasses.replace(P3DX, trans_vel_max_mps=0.25)
+    world = World([RobotSpec(name="r1", params=slow)])
+    with Server(world, tcp_base=0) as server:
+        thread = threading.Thread(target=server.serve_forever, daemon=True)
+        thread.start()
+        try:
+            host, port = server.endpoints[0].tcp
+            result = feasibility(mission, None, [f"r1=socket://{host}:{port}"])
+        finally:
+            server.stop()
+            thread.join(2.0)
+    assert not result.ok
+    assert {v.robot for v in result.violations} == {"r1"}
+    assert result.peaks["r1"]["speed"][2] == pytest.approx(0.9 * 0.25)
+    assert result.peaks["r2"]["speed"][2] == pytest.approx(0.9 * 1.2)
