@@ -520,6 +520,15 @@ def run_log(args: argparse.Namespace) -> dict[str, Any]:
 
 
 def plot_fit(cal: Any, path: str) -> None:
+    fig = figure_fit(cal)
+    import matplotlib.pyplot as plt
+
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def figure_fit(cal: Any) -> Any:
+    """Measured vs simulated u and ω, and their residuals, fit and held-out blocks."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -527,13 +536,22 @@ def plot_fit(cal: Any, path: str) -> None:
 
     fig, axes = plt.subplots(3, 1, figsize=(12, 8.5), sharex=True, constrained_layout=True)
     fit, val = cal.in_sample, cal.validation
-    for block in (fit, val):
-        axes[0].plot(block.t, block.u, ".", color="0.3", ms=2.5)
-        axes[0].plot(block.t, block.u_sim, color="tab:blue", lw=1.0)
-        axes[1].plot(block.t, np.degrees(block.w), ".", color="0.3", ms=2.5)
-        axes[1].plot(block.t, np.degrees(block.w_sim), color="tab:orange", lw=1.0)
-        axes[2].plot(block.t, (block.u - block.u_sim) * 1000, color="tab:blue", lw=0.7)
-        axes[2].plot(block.t, np.degrees(block.w - block.w_sim), color="tab:orange", lw=0.7)
+    for n, block in enumerate((fit, val)):
+        first = n == 0  # one legend entry per kind of line, not per block
+        axes[0].plot(block.t, block.u, ".", color="0.3", ms=2.5,
+                     label="measured" if first else None)
+        axes[0].plot(block.t, block.u_sim, color="tab:blue", lw=1.0,
+                     label="simulated" if first else None)
+        axes[1].plot(block.t, np.degrees(block.w), ".", color="0.3", ms=2.5,
+                     label="measured" if first else None)
+        axes[1].plot(block.t, np.degrees(block.w_sim), color="tab:orange", lw=1.0,
+                     label="simulated" if first else None)
+        axes[2].plot(block.t, (block.u - block.u_sim) * 1000, color="tab:blue", lw=0.7,
+                     label="u (mm/s)" if first else None)
+        axes[2].plot(block.t, np.degrees(block.w - block.w_sim), color="tab:orange", lw=0.7,
+                     label="ω (deg/s)" if first else None)
+    for ax in axes:
+        ax.legend(loc="upper right", fontsize=8)
     for ax in axes:
         ax.axvspan(val.t[0], val.t[-1], color="tab:green", alpha=0.08)
         ax.grid(alpha=0.3)
@@ -546,8 +564,7 @@ def plot_fit(cal: Any, path: str) -> None:
     axes[2].set_xlabel("t (s)")
     th = ", ".join(f"{v:.4g}" for v in cal.theta)
     fig.suptitle(f"θ = [{th}]", fontsize=9)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    return fig
 
 
 def result_json(cal: Any, res: dict[str, Any], out_path: str) -> dict[str, Any]:

@@ -5,17 +5,33 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from p3dx.control.mission import Mission, RunRecord
 
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
+
 COLORS = ("tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple", "tab:brown")
 
 
 def plot_run(mission: Mission | None, rec: RunRecord, names: Sequence[str],
-             path: str | Path, *, snapshots: int = 8) -> None:
-    """Write a PNG of the run to ``path``. ``mission`` adds the reference (None: not drawn)."""
+             path: str | Path, *, snapshots: int = 8, title: str | None = None) -> None:
+    """Write a PNG of the run to ``path`` (see `figure_run`)."""
+    fig = figure_run(mission, rec, names, snapshots=snapshots, title=title)
+    import matplotlib.pyplot as plt
+
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def figure_run(mission: Mission | None, rec: RunRecord, names: Sequence[str], *,
+               snapshots: int = 8, title: str | None = None) -> Figure:
+    """The run's figure. The reference is the mission's (or, from a log, the leader's desired
+    place, which is the reference point); the title is the mission's name (``title``, else
+    ``mission.name``)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -29,9 +45,16 @@ def plot_run(mission: Mission | None, rec: RunRecord, names: Sequence[str],
     ax_w = fig.add_subplot(grid[2, 1], sharex=ax_err)
 
     t = rec.t
+    ref_xy = None
     if mission is not None:
         ref = mission.reference.sample(t)
-        ax_xy.plot(ref.x, ref.y, color="0.6", lw=1.0, ls="--", label="reference")
+        ref_xy = (ref.x, ref.y)
+    elif len(rec.xi_d):
+        ref_xy = (rec.xi_d[:, 0, 0], rec.xi_d[:, 0, 1])
+    if ref_xy is not None:
+        # Drawn over the robots (zorder): the leader tracks it within millimetres, so under
+        # its trace the dashed line would be hidden though it is in the legend.
+        ax_xy.plot(*ref_xy, color="k", lw=1.0, ls=(0, (4, 3)), zorder=4, label="reference")
     for i, name in enumerate(names):
         c = COLORS[i % len(COLORS)]
         ax_xy.plot(rec.xy[:, i, 0], rec.xy[:, i, 1], color=c, lw=1.2, label=name)
@@ -45,7 +68,8 @@ def plot_run(mission: Mission | None, rec: RunRecord, names: Sequence[str],
     ax_xy.set_aspect("equal", adjustable="datalim")
     ax_xy.set_xlabel("x (m)")
     ax_xy.set_ylabel("y (m)")
-    title = mission.name if mission is not None else "run"
+    if title is None:
+        title = mission.name if mission is not None else "run"
     ax_xy.set_title(f"{title}: trajectories, formation every {t[-1] / max(1, snapshots - 1):.0f} s")
     ax_xy.legend(loc="best", fontsize=8)
     ax_xy.grid(alpha=0.3)
@@ -65,5 +89,4 @@ def plot_run(mission: Mission | None, rec: RunRecord, names: Sequence[str],
     ax_w.set_xlabel("t (s)")
     for ax in (ax_err, ax_u, ax_w):
         ax.grid(alpha=0.3)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    return fig

@@ -217,6 +217,11 @@ class MissionLog:
         t = cycle.t + self.offset
         t_s = k * mission.t0_s
         actual = cycle.truth if cycle.truth is not None else cycle.measured
+        if k == 0:  # what the log is of (`p3dx plot` titles its figure with the name)
+            w.message("/mission/info", t, {
+                "name": mission.name, "description": mission.description,
+                "source": str(mission.source), "duration_s": mission.duration_s,
+                "t0_s": mission.t0_s, "robots": names}, "p3dx.Mission")
         if not self.wall_clock:  # lock-step: no link logs these for us
             for i, name in enumerate(names):
                 st = cycle.states[i]
