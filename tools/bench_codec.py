@@ -9,6 +9,9 @@ import statistics
 import time
 
 from p3dx import protocol as P
+from p3dx.tools.bench_goals import Goal, goal_lines, goals_json
+
+GOAL_DECODE_SIPS_PER_S = 200_000
 
 
 def realistic_sips(count: int, seed: int = 1) -> list[P.Sip]:
@@ -61,12 +64,20 @@ def run(args: argparse.Namespace) -> int:
         "bytes_per_sip": round(len(stream) / count, 1),
         "decode_sips_per_s": round(_median_rate(decode, count, repeats)),
         "encode_sips_per_s": round(_median_rate(encode, count, repeats)),
-        "goal_decode_sips_per_s": 200_000,
+        "goal_decode_sips_per_s": GOAL_DECODE_SIPS_PER_S,
     }
+    met = goals(figures)
     if args.json:
-        print(json.dumps(figures))
+        print(json.dumps(figures | goals_json(met)))
     else:
         print(f"codec: {count} SIPs ({figures['bytes_per_sip']} bytes each), median of {repeats}")
-        print(f"  decode  {figures['decode_sips_per_s']:>10,} SIPs/s   (goal >= 200,000)")
+        print(f"  decode  {figures['decode_sips_per_s']:>10,} SIPs/s")
         print(f"  encode  {figures['encode_sips_per_s']:>10,} SIPs/s")
+        print("\n".join(goal_lines(met)))
     return 0
+
+
+def goals(figures: dict) -> list[Goal]:
+    """Issue 2: at least 200,000 SIPs decoded per second on one core."""
+    return [Goal("decode", figures["decode_sips_per_s"], ">=", GOAL_DECODE_SIPS_PER_S,
+                 "SIPs/s")]

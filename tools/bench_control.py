@@ -21,6 +21,7 @@ from collections.abc import Callable
 import numpy as np
 
 from p3dx.control import dynamic, formation, model
+from p3dx.tools.bench_goals import Goal, goal_lines, goals_json
 
 SIZES = (3, 100, 1000, 10000)
 T0 = 0.1
@@ -112,10 +113,11 @@ def measure(quick: bool = False) -> list[dict[str, float]]:
 
 def run(args: argparse.Namespace) -> int:
     rows = measure(quick=getattr(args, "quick", False))
+    met = goals(rows)
     if getattr(args, "json", False):
         at_max = rows[-1]["control_step_ms"]
         print(json.dumps({"rows": rows, "goal_ms_at_10000": GOAL_MS_AT_10000,
-                          "goal_met": at_max <= GOAL_MS_AT_10000}))
+                          "goal_met": at_max <= GOAL_MS_AT_10000} | goals_json(met)))
         return 0
     print(f"{'robots':>7} {'control step':>13} {'same from zd':>13} {'desired xi':>11}"
           f" {'model step':>11} {'runs':>6}")
@@ -126,7 +128,12 @@ def run(args: argparse.Namespace) -> int:
             f" {r['desired_positions_ms']:>8.4f} ms {r['model_step_10ms_ms']:>8.4f} ms"
             f" {r['runs']:>6}"
         )
-    at_max = rows[-1]["control_step_ms"]
-    verdict = "met" if at_max <= GOAL_MS_AT_10000 else "NOT met"
-    print(f"goal <= {GOAL_MS_AT_10000} ms at 10,000 robots: {verdict} ({at_max:.3f} ms)")
+    print("\n".join(goal_lines(met, indent="")))
     return 0
+
+
+def goals(rows: list[dict]) -> list[Goal]:
+    """Issue 5: one control step at most 1 ms at 10,000 robots."""
+    last = rows[-1]
+    return [Goal(f"control step at {last['robots']:,} robots", last["control_step_ms"], "<=",
+                 GOAL_MS_AT_10000, "ms")]

@@ -30,6 +30,7 @@ import threading
 import time
 from pathlib import Path
 
+from p3dx.tools.bench_goals import Goal, goal_lines, goals_json
 from p3dx.tools.cli import ToolError
 
 ROBOTS = 3
@@ -162,16 +163,16 @@ def run(args: argparse.Namespace) -> int:
         "goal_latency_p99_ms": 2.0,
         "goal_cpu_percent": 5.0,
     }
+    met = goals(figures)
     if args.json:
-        print(json.dumps(figures))
+        print(json.dumps(figures | goals_json(met)))
     else:
         print(f"driver: {ROBOTS} robots on ptys at 10 Hz, trivial controller, "
               f"{figures['cycles']} cycles over {figures['window_s']} s")
         print(f"  SIP -> command latency  p50 {figures['latency_p50_ms']:.3f} ms   "
-              f"p99 {figures['latency_p99_ms']:.3f} ms   max {figures['latency_max_ms']:.3f} ms"
-              f"   (goal p99 <= 2 ms)")
+              f"p99 {figures['latency_p99_ms']:.3f} ms   max {figures['latency_max_ms']:.3f} ms")
         print(f"  CPU  {figures['cpu_percent_of_one_core']:.2f} % of one core for "
-              f"{ROBOTS} robots   (goal < 5 %)")
+              f"{ROBOTS} robots")
         usb = f", USB adapter {usb_ms:g} ms" if usb_ms else ""
         print(f"  on the wire at {baud} baud{usb}: SIP first byte -> command last byte  "
               f"p50 {figures['wire_p50_ms']:.1f} ms   p99 {figures['wire_p99_ms']:.1f} ms   "
@@ -179,4 +180,13 @@ def run(args: argparse.Namespace) -> int:
         if figures["links_lost"] or figures["command_timeouts"]:
             print(f"  links lost {figures['links_lost']}, command timeouts "
                   f"{figures['command_timeouts']}")
+        print("\n".join(goal_lines(met)))
     return 0
+
+
+def goals(figures: dict) -> list[Goal]:
+    """Issue 4: p99 at most 2 ms, under 5 % of one core for three robots."""
+    return [Goal("SIP -> command latency p99", figures["latency_p99_ms"], "<=",
+                 figures["goal_latency_p99_ms"], "ms"),
+            Goal(f"CPU for {figures['robots']} robots", figures["cpu_percent_of_one_core"], "<",
+                 figures["goal_cpu_percent"], "% of one core")]

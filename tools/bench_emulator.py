@@ -16,6 +16,10 @@ import math
 import time
 
 from p3dx import protocol as P
+from p3dx.tools.bench_goals import Goal, goal_lines, goals_json
+
+GOAL_X_REALTIME = {3: 300.0, 100: 10.0}
+GOAL_ACCURACY_MM = 0.1
 
 
 def _drive(n: int, sim_s: float, max_step_s: float | None = None
@@ -81,17 +85,28 @@ def run(args: argparse.Namespace) -> int:
         _case(3, 20.0 if quick else 60.0, accuracy=True, repeats=1 if quick else 3),
         _case(100, 5.0 if quick else 20.0, accuracy=not quick, repeats=1),
     ]
-    goals = {3: 300.0, 100: 10.0}
     for c in cases:
-        c["goal_x_realtime"] = goals[c["robots"]]
+        c["goal_x_realtime"] = GOAL_X_REALTIME[c["robots"]]
+    met = goals(cases)
     if getattr(args, "json", False):
-        print(json.dumps({"bench": "emulator", "cases": cases}))
+        print(json.dumps({"bench": "emulator", "cases": cases} | goals_json(met)))
         return 0
     print("lock-step emulator: VEL+RVEL after every SIP, every SIP encoded and decoded")
     for c in cases:
         acc = f", accuracy {c['accuracy_mm']:.2g} mm" if "accuracy_mm" in c else ""
         print(f"  {c['robots']:4d} robots: {c['x_realtime']:8.1f}x real time "
-              f"({c['x_realtime_cpu']:.1f}x by CPU time; goal {c['goal_x_realtime']:g}x; "
+              f"({c['x_realtime_cpu']:.1f}x by CPU time; "
               f"{c['sim_s']:g} s simulated in "
               f"{c['wall_s']:.3f} s, {c['bytes_per_wall_s'] / 1e6:.2f} MB/s){acc}")
+    print("\n".join(goal_lines(met)))
     return 0
+
+
+def goals(cases: list[dict]) -> list[Goal]:
+    """Issue 3: at least 300x real time for 3 robots and 10x for 100 (wall time, protocol
+    bytes included), at an integration accuracy of 0.1 mm (60 s; the quick run is shorter)."""
+    out = [Goal(f"{c['robots']} robots", c["x_realtime"], ">=", GOAL_X_REALTIME[c["robots"]],
+                "x real time") for c in cases]
+    out += [Goal(f"accuracy, {c['robots']} robots over {c['sim_s']:g} s", c["accuracy_mm"],
+                 "<=", GOAL_ACCURACY_MM, "mm") for c in cases if "accuracy_mm" in c]
+    return out

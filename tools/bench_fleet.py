@@ -45,6 +45,7 @@ from p3dx.emulator import RobotSpec, Server, World
 from p3dx.fleet_run import axle_start
 from p3dx.params import builtin_params
 from p3dx.paths import fixture
+from p3dx.tools.bench_goals import Goal, goal_lines, goals_json
 
 MISSION = "exp-line.yaml"
 
@@ -378,7 +379,7 @@ def run(args: argparse.Namespace) -> int:
         "exit_codes": codes,
     }
     if args.json:
-        print(json.dumps(result))
+        print(json.dumps(result | goals_json(goals(result))))
         return 0
     print(f"bench fleet: {result['mission']}")
     for n, f in figures.items():
@@ -398,4 +399,10 @@ def run(args: argparse.Namespace) -> int:
         if e:
             print(f"  {n}: formation error vs truth (steady) max {e['ss_max_mm']:.1f} mm, "
                   f"rms {e['rms_mm']:.1f} mm")
+    print("\n".join(goal_lines(goals(result))))
     return 0
+
+
+def goals(result: dict) -> list[Goal]:
+    """Issue 6 asks for the figures, with no goal to meet."""
+    return []
