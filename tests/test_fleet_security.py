@@ -461,7 +461,7 @@ class SecureFleet:
 
 @pytest.mark.timeout(120)
 def test_non_operators_cannot_command_and_an_operators_estop_is_fast_over_tls(
-        keys: Path, tmp_path: Path) -> None:
+        keys: Path, tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
     fleet = SecureFleet(keys, tmp_path)
     watch: dict[str, FL.StateMsg] = {}
     estops: list[FL.EStopMsg] = []  # the e-stops alice's own session hears
@@ -556,6 +556,8 @@ def test_non_operators_cannot_command_and_an_operators_estop_is_fast_over_tls(
         assert _wait(lambda: all(watch[r].rejected >= 3 and "not an operator" in
                                  (watch[r].error or "") for r in ROBOTS), 2.0)
         assert all(watch[r].mode == "track" for r in ROBOTS)
+        warned = [m for m in caplog.messages if "refused (auth): estop from mallory" in m]
+        assert sorted(m.split(":")[0] for m in warned) == ROBOTS  # once each, not 3 times
 
         # 5. The operator's e-stop: E_STOP at every robot within 0.2 s of the message.
         estop = fleet.cli("estop")

@@ -111,6 +111,7 @@ class Daemon:
 
         self.counters = Counters()
         self._closed = False
+        self._security_warned: dict[str, float] = {}
 
     # -- life cycle -------------------------------------------------------------------------
 
@@ -211,6 +212,14 @@ class Daemon:
 
     def _reject(self, err: Any, key: str, size: int) -> None:
         self.counters.reject(err)
+        if err.reason in ("auth", "role"):
+            # Security refusals also go to stderr (a daemon may run without an MCAP log),
+            # at most one per reason every 10 s: a flood of them must not flood the log.
+            now = time.monotonic()
+            if now - self._security_warned.get(err.reason, -math.inf) >= 10.0:
+                self._security_warned[err.reason] = now
+                log.warning("%s: refused (%s): %s (more within 10 s are counted, not shown)",
+                            self.name, err.reason, err.text)
         self._log("/fleet/rejected", time.time(),
                   {"robot": self.name, "reason": err.reason, "text": err.text, "key": key,
                    "bytes": size}, "p3dx.Event")
