@@ -29,7 +29,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from .mission import Mission, MissionController
+from .mission_control import MissionController
+from .mission_spec import Mission
 
 FloatArray = NDArray[np.float64]
 

@@ -1,0 +1,263 @@
+"""The control step of a whole formation at T0 (:class:`MissionController`).
+
+Measured offset-point states in, velocity commands out: eq. (30) in closed form, the velocity
+map that replaces eq. (31), eq. (23), saturation at the robots' limits, latency compensation,
+and a turn-drive-turn manoeuvre for the leader while the reference is stopped (README "How
+the controllers are built").
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from . import formation as F
+from .dynamic import dynamic_control, saturate
+from .latency import LatencyEstimator
+from .mission_spec import Mission
+from .posture import PostureController
+
+FloatArray = NDArray[np.float64]
+
+#: Samples per block of the controller's reference tables (see MissionController._block).
+_BLOCK = 256
+#: What the offset point may move faster than its place, to close an error (m/s).
+POINT_SPEED_HEADROOM_MPS = 0.15
+#: The `paper` law's command bound when the mission sets none (m/s).
+PAPER_LAW_V_MAX_MPS = 0.75
+
+
+@dataclass
+class StepResult:
+    uc: FloatArray  # (N,) commands, m/s
+    wc: FloatArray  # (N,) rad/s
+    xi_d: FloatArray  # (N, 2) desired offset-point positions at k
+    zd: FloatArray  # (N, 2) desired formation state at k
+    z: FloatArray  # (N, 2) measured formation state
+    mode: str  # "track" or "posture"
+
+
+class MissionController:
+    """The whole formation's control step, vectorised over robots (decentralised in form:
+    each follower's row uses only its own state, the leader's and its desired shape).
+
+    ``theta`` ``(N, 6)`` and ``a`` ``(N,)`` are the controller's model of each robot;
+    ``v_max``, ``w_max`` the command limits (from the robot's config); ``accel`` ``(N, 2)``
+    the firmware's translational and rotational acceleration limits (m/s², rad/s²), None for
+    none. The firmware ramps its setpoints at those limits, so a command it cannot reach in
+    one sample only arrives later, while eq. (23) assumes it acts at once: the step limits
+    each command's change per sample to what the ramp allows, which keeps the controller's
+    picture of the robot true (without it the metre-scale initial errors drive a limit cycle).
+    """
+
+    def __init__(self, mission: Mission, theta: FloatArray, a: FloatArray,
+                 v_max: FloatArray, w_max: FloatArray,
+                 accel: FloatArray | None = None) -> None:
+        self.m = mission
+        self.theta = np.asarray(theta, float)
+        self.a = np.asarray(a, float)
+        c = mission.controller
+        v_cap = c.v_max_mps
+        if v_cap is None:
+            # The paper law keeps the bound its figures were measured with: above it, its
+            # lagging transients on exp-line settle at 98 mm instead of 65 (measured).
+            v_cap = PAPER_LAW_V_MAX_MPS if c.law == "paper" else math.inf
+        self.v_max = np.minimum(np.asarray(v_max, float), v_cap)
+        self.w_max = np.minimum(np.asarray(w_max, float),
+                                math.inf if c.w_max_dps is None else math.radians(c.w_max_dps))
+        self.kx, self.ky, self.ku, self.kw = c.kx, c.ky, c.ku, c.kw
+        self.law = c.law
+        self._posture: PostureController | None = None
+        self._posture_goal: tuple[float, float, float] | None = None
+        n = len(self.a)
+        self.accel = None if accel is None else np.broadcast_to(np.asarray(accel, float), (n, 2))
+        self._last = np.zeros((n, 2))
+        # The paper law is the paper's, as printed: no latency compensation.
+        self.latency = (LatencyEstimator(self.theta, self.a, mission.t0_s)
+                        if c.latency_compensation and c.law == "feedforward" else None)
+        self.delay = 0
+        self.eta_max = c.point_speed_max_mps
+        self._window = np.linspace(-1.0, 1.0, 11)
+        self._tabulate()
+
+    def reset(self) -> None:
+        """Forget the commands sent and the posture goal (the robots were stopped by someone
+        else: a fleet follower whose leader was lost): the next step starts from rest, as a
+        controller built afresh would, without tabulating the mission again."""
+        c = self.m.controller
+        self._posture = None
+        self._posture_goal = None
+        self._last = np.zeros_like(self._last)
+        self.latency = (LatencyEstimator(self.theta, self.a, self.m.t0_s)
+                        if c.latency_compensation and c.law == "feedforward" else None)
+        self.delay = 0
+
+    def change_formation(self, mission: Mission) -> None:
+        """Take ``mission``'s formation schedule from now on (a fleet's formation change).
+        A different reference object is tabulated again (lazily, a block at a time)."""
+        if mission.n_robots != self.m.n_robots:
+            raise ValueError(f"change_formation: {mission.n_robots} robots, the controller has "
+                             f"{self.m.n_robots}")
+        old = self.m
+        self.m = mission
+        if mission.reference is not old.reference:
+            self._tabulate()
+
+    def _heading_of(self, t: FloatArray) -> FloatArray:
+        """The reference heading averaged over t +- heading_smoothing_s (the reference is known
+        ahead, so the average has no lag: on a line or an arc it is the heading itself).
+
+        The average never reaches across the reference stopping or starting: the window
+        narrows, symmetrically, to the samples of the same phase (moving or stopped) as t.
+        So the followers' places do not start to swing round the leader before the reference
+        has stopped (a turn in a stop is a transition, left out of steady state), nor keep
+        swinging once it moves again."""
+        h = self.m.controller.heading_smoothing_s
+        if h <= 0:
+            return np.asarray(self.m.reference.sample(t).psi, float)
+        ref = self.m.reference.sample(t[:, None] + self._window * h)
+        psi = np.unwrap(np.asarray(ref.psi), axis=1)
+        moving = np.asarray(ref.moving)
+        same = moving == moving[:, len(self._window) // 2][:, None]
+        # Symmetric: a pair of offsets counts only if both sides are in the phase, so that
+        # the window narrows to the sample itself at the stop and the heading does not jump.
+        same &= same[:, ::-1]
+        mean = (psi * same).sum(axis=1) / same.sum(axis=1)
+        return np.remainder(mean + np.pi, 2 * np.pi) - np.pi
+
+    def _tabulate(self) -> None:
+        """Forget the reference tables (a new reference): they are built again on demand."""
+        self._grid_step = self.m.t0_s / 2
+        self._blocks: dict[int, tuple[FloatArray, FloatArray, FloatArray]] = {}
+        self._stop: tuple[int, int, tuple[float, float, float] | None] | None = None
+
+    def _block(self, b: int) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """Block ``b`` of the reference and formation heading on the half-sample grid (the
+        control step asks for them at (k + delay) T0 and one sample later). Built when first
+        asked for and kept with the one before it only: the memory of the tables is two
+        blocks, whatever the mission's duration."""
+        block = self._blocks.get(b)
+        if block is None:
+            ts = (b * _BLOCK + np.arange(_BLOCK)) * self._grid_step
+            ref = self.m.reference.sample(ts)
+            block = (np.asarray(ref.x, float), np.asarray(ref.y, float), self._heading_of(ts))
+            for old in [key for key in self._blocks if key not in (b - 1, b)]:
+                del self._blocks[old]
+            self._blocks[b] = block
+        return block
+
+    def plan(self, ts: FloatArray) -> FloatArray:
+        """The desired places ``(K, N, 2)`` of every robot at times ``ts``, with the formation
+        turned by the reference heading as the step turns it (control/feasibility.py checks
+        this plan against the robots' limits)."""
+        ts = np.asarray(ts, float)
+        out = np.empty((len(ts), self.m.n_robots, 2))
+        for start in range(0, len(ts), _BLOCK):
+            t = ts[start:start + _BLOCK]
+            ref = self.m.reference.sample(t)
+            heading = self._heading_of(t)
+            lead = np.stack([np.asarray(ref.x, float), np.asarray(ref.y, float)], axis=-1)
+            for j, tj in enumerate(t):
+                out[start + j] = F.desired_positions(lead[j], heading[j], self.m.shape_at(tj))
+        return out
+
+    def formation_heading(self, t: float) -> float:
+        return float(self._reference_at(t)[2])
+
+    def _reference_at(self, t: float) -> tuple[float, float, float]:
+        i = int(round(t / self._grid_step))
+        if i >= 0 and abs(i * self._grid_step - t) < 1e-9:
+            x, y, heading = self._block(i // _BLOCK)
+            j = i % _BLOCK
+            return (float(x[j]), float(y[j]), float(heading[j]))
+        ref = self.m.reference.sample(t)
+        return (float(ref.x), float(ref.y), float(self._heading_of(np.array([t]))[0]))
+
+    def desired(self, t: float, leader_psi: float | None = None) -> FloatArray:
+        x, y, heading = self._reference_at(t)
+        if self.m.controller.heading_source == "leader" and leader_psi is not None:
+            heading = leader_psi
+        return F.desired_formation((x, y), heading, self.m.shape_at(t))
+
+    def _goal(self, k: int) -> tuple[float, float, float] | None:
+        """The leader's goal pose at sample k while the reference is stopped (None while it
+        moves): the pose the stop ends with, at its last sample (its position, with the
+        heading reached by any turn in it). Found by looking ahead a block at a time, once
+        per stop."""
+        t0 = self.m.t0_s
+        last = int(round(self.m.duration_s / t0)) + 1  # samples past the end hold the end
+        k = min(k, last)
+        if self._stop is not None and self._stop[0] <= k < self._stop[1]:
+            return self._stop[2]
+        if self.m.reference.sample(k * t0).moving:
+            return None
+        end = k + 1
+        while end <= last:
+            ks = np.arange(end, min(end + _BLOCK, last + 1))
+            moving = np.nonzero(np.asarray(self.m.reference.sample(ks * t0).moving))[0]
+            if moving.size:
+                end = int(ks[moving[0]])
+                break
+            end = int(ks[-1]) + 1
+        ref = self.m.reference.sample((end - 1) * t0)
+        goal = (float(ref.x), float(ref.y), float(ref.psi))
+        self._stop = (k, end, goal)
+        return goal
+
+    def step(self, k: int, states: FloatArray) -> StepResult:
+        """``states`` ``(N, 5)``: measured offset-point (x, y, psi, u, w) at sample k."""
+        measured = np.asarray(states, float)
+        t0 = self.m.t0_s
+        zd_now = self.desired(k * t0, measured[0, 2])
+        # Past a command latency, control the state the robots will be in when it arrives.
+        half = 0
+        if self.latency is not None:
+            self.latency.observe(measured)
+            half = int(self.latency.half_delay.max())
+        s = self.latency.predict(measured, half) if half else measured
+        delay = half / 2
+        t = (k + delay) * t0
+        zd = self.desired(t, s[0, 2]) if half else zd_now
+        zd_next = self.desired(t + t0, s[0, 2])
+        eta = F.formation_control(s[:, :2], zd, zd_next, t0, self.kx, self.ky, law=self.law)
+        # Bound the offset point's speed (a metre of error over T0 asks for 10 m/s): the
+        # point then heads for its place at a speed the robot has, and the velocity map gives
+        # body velocities in proportion.
+        speed = np.hypot(eta[:, 0], eta[:, 1])
+        need = np.hypot(*(F.phi_inv(zd_next) - F.phi_inv(zd)).T) / t0
+        cap = np.maximum(self.eta_max, need + POINT_SPEED_HEADROOM_MPS)
+        eta *= np.minimum(1.0, cap / np.maximum(speed, 1e-12))[:, None]
+        ud, wd = F.velocity_map(eta, s[:, 2], self.a)
+        mode = "track"
+        goal = self._goal(k + 1 + math.ceil(delay))
+        if goal is not None:
+            if self._posture is None or self._posture_goal != goal:
+                self._posture = PostureController(goal, self.a[0], v_max=0.3,
+                                                  w_max=float(min(1.0, self.w_max[0])))
+                self._posture_goal = goal
+            cmd = self._posture.step(s[0])
+            ud[0], wd[0] = float(np.ravel(cmd.ud)[0]), float(np.ravel(cmd.wd)[0])
+            mode = "posture"
+        else:
+            self._posture = None
+            self._posture_goal = None
+        du = dw = 0.0
+        if self.latency is not None:
+            du, dw = self.latency.disturbance[:, 0], self.latency.disturbance[:, 1]
+        uc, wc = dynamic_control(s, ud, wd, self.theta, t0, self.ku, self.kw, du, dw,
+                                 law=self.law)
+        # Scale both together: the offset point keeps its direction of motion.
+        uc, wc = saturate(uc, wc, self.v_max, self.w_max, mode="scale")
+        if self.accel is not None:
+            reach = self.accel * t0
+            uc = np.clip(uc, self._last[:, 0] - reach[:, 0], self._last[:, 0] + reach[:, 0])
+            wc = np.clip(wc, self._last[:, 1] - reach[:, 1], self._last[:, 1] + reach[:, 1])
+        self._last = np.stack([uc, wc], axis=-1)
+        if self.latency:
+            self.latency.sent(uc, wc)
+        self.delay = delay
+        return StepResult(np.asarray(uc), np.asarray(wc), F.phi_inv(zd_now), zd_now,
+                          F.phi(measured[:, :2]), mode)
