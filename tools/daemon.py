@@ -166,7 +166,7 @@ class Daemon:
             return
         self._closed = True
         with self._lock:
-            self.role = None
+            self._end_mission("closed", "daemon stopping")
             self.mode = "stopped"
         if self.robot is not None:
             self.robot.stop()
@@ -241,7 +241,7 @@ class Daemon:
             # A bug must not leave the robot driving on its last command.
             log.exception("control step failed; stopping the robot")
             with self._lock:
-                self.role = None
+                self._end_mission("failed", "control step failed")
                 self.mode = "stopped"
             self.robot.stop()
             self.event("error", "control step failed; robot stopped (see the daemon's log)")
@@ -281,7 +281,7 @@ class Daemon:
                     self.last_k = decision.k
                     self.last_err = decision.err_m
                 if role.finished:
-                    self.role = None
+                    self._end_mission("done", "mission complete")
                     self.mode = "done"
                 mode_changed = (was, self.mode)
             else:
@@ -309,6 +309,17 @@ class Daemon:
         self.bus.publish(FL.state_key(self.cfg.fleet, self.name), FL.encode(msg))
         return msg
 
+    def _end_mission(self, how: str, reason: str) -> None:
+        """No role runs from here (lock held). A running mission's end is logged: with its
+        ``/mission/info`` it delimits the mission in the log (`p3dx plot` draws each apart)."""
+        role, self.role = self.role, None
+        if role is None:
+            return
+        now = time.time()
+        self._log("/mission/end", now, {
+            "robot": self.name, "mission": self.mission_id, "how": how, "reason": reason,
+            "t_s": now - role.start_t, "k": self.last_k}, "p3dx.MissionEvent")
+
     def _robot_fault(self, st: Any) -> tuple[str, str] | None:
         """The robot's own reason it cannot run the mission, from this SIP."""
         if getattr(st, "estop", False):
@@ -322,7 +333,7 @@ class Daemon:
 
     def _abort(self, mode: str, why: str) -> None:
         """End this robot's part of the mission on a robot fault (lock held): stop, say why."""
-        self.role = None
+        self._end_mission(mode, why)
         self.mode = mode
         self.last_cmd = (0.0, 0.0)
         self.fault = f"mission {self.mission_id}: {why}; this robot stopped"
@@ -470,7 +481,7 @@ class Daemon:
         with self._lock:
             self._cancel("e-stop")
             self.estopped = True
-            self.role = None
+            self._end_mission("estop", reason)
             self.mode = "estop"
             self.last_cmd = (0.0, 0.0)
             self.robot.e_stop()
@@ -482,7 +493,7 @@ class Daemon:
             if cancel:
                 self._cancel("stop", mission)
             running = self.role is not None
-            self.role = None
+            self._end_mission("stopped", reason)
             if self.mode != "estop":
                 self.mode = "stopped"
             self.last_cmd = (0.0, 0.0)
@@ -657,6 +668,14 @@ class Daemon:
         self.mode = "waiting"
         self.last_k = None
         self.last_err = None
+        # What the log holds from here on, until its /mission/end (one clock: the wall's;
+        # start_t is the wall time of the mission's t_s = 0).
+        self._log("/mission/info", time.time(), {
+            "robot": self.name, "mission": mission_id, "name": mission.name,
+            "description": mission.description, "source": str(mission.source),
+            "duration_s": mission.duration_s, "t0_s": mission.t0_s,
+            "robots": [r.name for r in mission.robots], "index": index,
+            "start_t": role.start_t}, "p3dx.Mission")
 
     def _taken_back(self, mission_id: str) -> bool:
         """Whether an e-stop or stop received after this start cancelled it (lock held);
