@@ -46,6 +46,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("config", help="daemon config YAML (see fixtures/fleet/*.yaml)")
     p.add_argument("--log", metavar="FILE.mcap", help="MCAP log (overrides the config's log)")
     p.add_argument("--quiet", action="store_true", help="no event lines on stderr")
+    # A config's robot URL and endpoints are one fleet's: these run the same file elsewhere
+    # (a second fleet on one computer, another port) without editing it.
+    p.add_argument("--url", help="the robot's URL (overrides the config's url)")
+    p.add_argument("--listen", action="append", metavar="ENDPOINT",
+                   help="Zenoh endpoint to listen on, instead of the config's (repeat)")
+    p.add_argument("--connect", action="append", metavar="ENDPOINT",
+                   help="Zenoh endpoint to connect to, instead of the config's (repeat)")
 
 
 def log_path(template: str, robot: str, now: float | None = None) -> str:
@@ -210,8 +217,8 @@ class Daemon:
         except Exception:  # noqa: BLE001 - a failing log must not stop the robot
             log.exception("log write failed")
 
-    def _reject(self, err: Any, key: str, size: int) -> None:
-        self.counters.reject(err)
+    def _reject(self, err: Any, key: str, size: int, *, remember: bool = True) -> None:
+        self.counters.reject(err, remember=remember)
         if err.reason in ("auth", "role"):
             # Security refusals also go to stderr (a daemon may run without an MCAP log),
             # at most one per reason every 10 s: a flood of them must not flood the log.
@@ -229,7 +236,8 @@ class Daemon:
         the past …): counted as rejected ("mission"), logged, reported as an error event."""
         from p3dx.fleet import MessageError
 
-        self._reject(MessageError("mission", text), "mission", 0)
+        # Answered to its sender (the event): counted, but no error left in the state.
+        self._reject(MessageError("mission", text), "mission", 0, remember=False)
         self.event("error", text, ref)
 
     # -- the control step (robot reader thread) ---------------------------------------------
@@ -538,8 +546,9 @@ class Daemon:
                 self.robot.stop()
                 self.last_cmd = (0.0, 0.0)
         if first:
-            self.event("warning", f"leader {leader.name} reports {mode}"
-                                  + (f" ({error[:200]})" if error else "") + "; stopped")
+            level = "info" if mode in ("done", "stopped", "idle") else "warning"
+            self.event(level, f"leader {leader.name} reports {mode}"
+                              + (f" ({error[:200]})" if error else "") + "; stopped")
 
     def _on_leader_alive(self, robot: str, alive: bool) -> None:
         leader = self.leader
@@ -661,6 +670,7 @@ class Daemon:
         robot.enable_motors()
         self._installed_mono = time.monotonic()
         self.fault = None
+        self.counters.clear_error()  # a new mission starts with no error of the last one
         self.role = role
         self.mission_id = mission_id
         self.mission_data = data
@@ -720,7 +730,7 @@ class Daemon:
             data, mission = FL.apply_formation_change(self.mission_data, msg,
                                                       f"formation change from {msg.sender}")
         except MissionError as exc:
-            self._refuse(f"rejected: {exc}", ref)
+            self._refuse(str(exc), ref)
             return
         with self._lock:
             if self.role is role:
@@ -737,7 +747,7 @@ def run(args: argparse.Namespace) -> int:
     from p3dx.fleet import ConfigError, load_daemon_config
 
     try:
-        cfg = load_daemon_config(args.config)
+        cfg = _with_overrides(load_daemon_config(args.config), args)
     except ConfigError as exc:
         raise ToolError(str(exc)) from None
     log_file = args.log or (log_path(cfg.log, cfg.robot) if cfg.log else None)
@@ -778,6 +788,23 @@ def run(args: argparse.Namespace) -> int:
         for sig, handler in previous.items():
             signal.signal(sig, handler)
     return 0
+
+
+def _with_overrides(cfg: Any, args: argparse.Namespace) -> Any:
+    """The config with --url, --listen, --connect in place of its own (checked as in a file)."""
+    import dataclasses
+
+    from p3dx.fleet import parse_bus_config
+
+    if getattr(args, "url", None):
+        cfg = dataclasses.replace(cfg, url=args.url)
+    listen, connect = getattr(args, "listen", None), getattr(args, "connect", None)
+    if listen or connect:
+        given = {"mode": cfg.bus.mode, "multicast_scouting": cfg.bus.multicast_scouting,
+                 "listen": list(listen or cfg.bus.listen),
+                 "connect": list(connect or cfg.bus.connect)}
+        cfg = dataclasses.replace(cfg, bus=parse_bus_config(given, "command line", "zenoh"))
+    return cfg
 
 
 def _zenoh_error(exc: BaseException) -> str:

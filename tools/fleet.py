@@ -1,17 +1,20 @@
 """``p3dx fleet``: start, stop or e-stop a mission on a fleet of daemons, and watch it.
 
-    p3dx fleet --fleet demo --connect tcp/127.0.0.1:7447 start MISSION.yaml
-    p3dx fleet --config fixtures/fleet/r1.yaml stop
-    p3dx fleet --config fleet.yaml estop
-    p3dx fleet --config fleet.yaml status
-    p3dx fleet --config fleet.yaml formation "{column: {spacing_m: 0.8}}" --in 2
+    p3dx fleet demo                      # emulated robots + daemons on free ports, ./fleet.yaml
+    p3dx fleet start exp-line            # a bundled mission name or a MISSION.yaml
+    p3dx fleet status [--once]
+    p3dx fleet formation "{column: {spacing_m: 0.8}}" --in 2
+    p3dx fleet stop | estop
+    p3dx fleet demo --stop
 
-``start`` sends the mission YAML text itself with a start time slightly in the future (so that
-all daemons start together), then shows every robot's state and events live until the
-mission ends (Ctrl-C sends stop; ``--detach`` returns at once). ``--config`` takes a fleet
+The fleet is found by ``--config FILE``, else ``$P3DX_FLEET``, else ``./fleet.yaml``: a fleet
 file (``fleet`` and ``zenoh`` sections) or any daemon config (this program then connects to
-that daemon's listen endpoints). Every control message is re-sent until each robot that should
-act on it acknowledged it (the daemons answer with an event), for at most ``--timeout`` s.
+that daemon's listen endpoints); ``--fleet`` and ``--connect`` override it. ``start`` sends the
+mission YAML text itself with a start time slightly in the future (so that all daemons start
+together), then shows every robot's state live until the mission ends and prints the per-robot
+figures of ``p3dx run`` (Ctrl-C sends stop; ``--detach`` returns at once). Every control
+message is re-sent until each robot it concerns answered (accepted, or rejected with the
+reason), for at most ``--timeout`` s; the exit status is 0 only if all accepted.
 """
 
 from __future__ import annotations
@@ -30,7 +33,10 @@ import yaml
 
 from p3dx.tools.cli import ToolError
 
-_END_MODES = ("done", "stopped", "estop", "idle")
+_END_MODES = ("done", "stopped", "estop", "idle", "lost", "motors-off", "stalled")
+#: where a fleet config is looked for when --config is not given
+FLEET_ENV = "P3DX_FLEET"
+DEFAULT_FLEET_FILE = "fleet.yaml"
 
 
 def _common(p: argparse.ArgumentParser, defaults: bool) -> None:
@@ -40,7 +46,8 @@ def _common(p: argparse.ArgumentParser, defaults: bool) -> None:
         return value if defaults else argparse.SUPPRESS
 
     p.add_argument("--config", metavar="FILE", default=d(None),
-                   help="fleet YAML (fleet, zenoh) or a daemon config to reach the fleet by")
+                   help=f"fleet YAML (fleet, zenoh) or a daemon config to reach the fleet by "
+                        f"(default ${FLEET_ENV}, else ./{DEFAULT_FLEET_FILE})")
     p.add_argument("--fleet", default=d(None), help="fleet name (overrides the config's)")
     p.add_argument("--connect", action="append", default=d([]), metavar="ENDPOINT",
                    help="Zenoh endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeat)")
@@ -58,7 +65,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     common = argparse.ArgumentParser(add_help=False)
     _common(common, False)
     s = sub.add_parser("start", help="send a mission and watch it", parents=[common])
-    s.add_argument("mission", help="mission YAML")
+    s.add_argument("mission", help="mission YAML, or the name of a bundled one (exp-line …)")
     s.add_argument("--in", dest="delay", type=float, default=2.0, metavar="S",
                    help="start the mission S seconds from now (default 2)")
     s.add_argument("--duration", type=float, metavar="S", help="cut the mission to S seconds")
@@ -84,6 +91,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     fleet_keys.add_arguments(sub.add_parser(
         "keys", help="make a fleet CA and a certificate per robot and operator",
         parents=[common]))
+    from p3dx.tools import fleet_demo
+
+    dm = sub.add_parser("demo", help="emulated robots and their daemons on free ports, in the "
+                                     "background; writes ./fleet.yaml", parents=[common])
+    fleet_demo.add_arguments(dm)
 
 
 
@@ -96,18 +108,29 @@ def _sender(bus: Any = None) -> str:
     return f"cli-{host[:40]}-{os.getpid()}"
 
 
+def config_path(args: argparse.Namespace) -> Path | None:
+    """The fleet config: --config, else $P3DX_FLEET, else ./fleet.yaml if there is one."""
+    if args.config:
+        return Path(args.config)
+    env = os.environ.get(FLEET_ENV)
+    if env:
+        return Path(env)
+    local = Path(DEFAULT_FLEET_FILE)
+    return local if local.is_file() else None
+
+
 def resolve(args: argparse.Namespace) -> tuple[str, Any]:
-    """Fleet name and BusConfig from --config and the options."""
+    """Fleet name and BusConfig from the fleet config (see `config_path`) and the options."""
     from p3dx.fleet import BusConfig, ConfigError, parse_bus_config, parse_daemon_config
     from p3dx.fleet.config import with_security
 
     fleet = None
     bus = BusConfig()
     security, base = None, Path(".")
-    if args.config:
+    path = config_path(args)
+    if path is not None and not (args.fleet and args.connect):
         from p3dx.safe_yaml import load_file
 
-        path = Path(args.config)
         data, _ = load_file(path, ToolError, "config")
         try:
             if isinstance(data, dict) and "robot" in data:
@@ -116,7 +139,8 @@ def resolve(args: argparse.Namespace) -> tuple[str, Any]:
                 bus = BusConfig((), d.bus.listen + d.bus.connect, "peer",
                                 d.bus.multicast_scouting)
             else:
-                if not isinstance(data, dict) or set(data) - {"fleet", "zenoh", "security"}:
+                if not isinstance(data, dict) or set(data) - {"fleet", "zenoh", "security",
+                                                              "demo"}:
                     raise ToolError(f"{path}: expected a mapping with fleet, zenoh and "
                                     "security (or a daemon config)")
                 fleet = data.get("fleet")
@@ -126,7 +150,8 @@ def resolve(args: argparse.Namespace) -> tuple[str, Any]:
             raise ToolError(str(exc)) from None
     fleet = args.fleet or fleet
     if not fleet:
-        raise ToolError("no fleet name: give --fleet NAME or --config FILE")
+        raise ToolError(f"no fleet config: give --config FILE, set ${FLEET_ENV}, or have a "
+                        f"./{DEFAULT_FLEET_FILE} (`p3dx fleet demo` writes one)")
     from p3dx.fleet import NAME_RE
 
     if not NAME_RE.fullmatch(fleet):
@@ -160,9 +185,13 @@ class Watcher:
         self.out = out
         self.states: dict[str, Any] = {}
         self.alive: set[str] = set()
-        self.acks: dict[str, set[str]] = {}
+        #: per control message (its ref), each robot's first answer: (level, text)
+        self.answers: dict[str, dict[str, tuple[str, str]]] = {}
         self.events: list[tuple[str, str, str]] = []
         self.rejected = 0
+        self.live: LiveTable | None = None
+        #: (mission id, MissionTrace) of the mission being watched: its states are kept
+        self.trace: tuple[str, Any] | None = None
         self.lock = threading.Lock()
         self.changed = threading.Condition(self.lock)
         bus.subscribe(f"p3dx/{fleet}/*/state", self._on_state)
@@ -186,6 +215,9 @@ class Watcher:
         if isinstance(msg, self.FL.StateMsg):
             with self.changed:
                 self.states[msg.sender] = msg
+                if self.trace is not None and msg.mission == self.trace[0] \
+                        and msg.mode in ("track", "posture"):
+                    self.trace[1].add(msg.sender, msg.k, msg.t_s, msg.state, msg.cmd)
                 self.changed.notify_all()
 
     def _on_event(self, payload: bytes, key: str, t_rx: float) -> None:
@@ -194,10 +226,22 @@ class Watcher:
             return
         with self.changed:
             self.events.append((msg.sender, msg.level, msg.text))
+            first = True
             if msg.ref:
-                self.acks.setdefault(msg.ref, set()).add(msg.sender)
+                answered = self.answers.setdefault(msg.ref, {})
+                first = msg.sender not in answered
+                answered.setdefault(msg.sender, (msg.level, msg.text))
             self.changed.notify_all()
-        print(f"  [{msg.sender}] {msg.level}: {msg.text}", file=self.out, flush=True)
+        if first:  # the re-sent copies of a message are answered again: say it once
+            self.say(f"  [{msg.sender}] {msg.level}: {msg.text}")
+
+    def say(self, line: str) -> None:
+        """An event line; the live table (if any) is redrawn below it."""
+        live = self.live
+        if live is not None:
+            live.above(line)
+        else:
+            print(line, file=self.out, flush=True)
 
     def _on_alive(self, robot: str, alive: bool) -> None:
         with self.changed:
@@ -207,7 +251,7 @@ class Watcher:
                 self.alive.discard(robot)
             self.changed.notify_all()
         if not alive:
-            print(f"  [{robot}] gone (liveliness token dropped)", file=self.out, flush=True)
+            self.say(f"  [{robot}] gone (liveliness token dropped)")
 
     def wait_for(self, robots: set[str], timeout: float) -> set[str]:
         """Wait until every robot of ``robots`` is alive; returns those still missing."""
@@ -233,17 +277,36 @@ class Watcher:
         ref = f"{msg.type}:{msg.sender}:{msg.seq}"
         payload = FL.encode(msg)
         end = time.monotonic() + timeout
+        def answered() -> set[str]:
+            return set(self.answers.get(ref, {}))
+
         while True:
             with self.changed:
-                missing = robots - self.acks.get(ref, set())
+                missing = robots - answered()
             if not missing:
                 return missing
             self.bus.publish(FL.mission_key(self.fleet), payload)
             with self.changed:
-                self.changed.wait_for(lambda: robots <= self.acks.get(ref, set()), 0.1)
-                missing = robots - self.acks.get(ref, set())
+                self.changed.wait_for(lambda: robots <= answered(), 0.1)
+                missing = robots - answered()
             if not missing or time.monotonic() >= end:
                 return missing
+
+    def verdict(self, what: str, msg: Any, robots: set[str], missing: set[str]) -> int:
+        """Print who accepted ``msg``, who rejected it (with the reason) and who did not
+        answer; 0 only if every robot of ``robots`` accepted."""
+        ref = f"{msg.type}:{msg.sender}:{msg.seq}"
+        with self.lock:
+            got = dict(self.answers.get(ref, {}))
+        accepted = sorted(r for r in robots if r in got and got[r][0] != "error")
+        rejected = sorted(r for r in robots if r in got and got[r][0] == "error")
+        line = f"{what}: accepted by {', '.join(accepted) or 'nobody'}"
+        if missing:
+            line += f"; no answer from {', '.join(sorted(missing))}"
+        print(line, file=self.out, flush=True)
+        for r in rejected:
+            print(f"{what}: rejected by {r}: {got[r][1]}", file=self.out, flush=True)
+        return 0 if robots and not missing and not rejected else 1
 
     def table(self, names: list[str] | None = None) -> str:
         with self.lock:
@@ -282,29 +345,96 @@ def _open(args: argparse.Namespace) -> tuple[Any, Watcher, str]:
     return bus, Watcher(bus, fleet), fleet
 
 
-def _watch(w: Watcher, names: list[str], until: float, mission_id: str | None) -> int:
-    """Print the table once a second until the mission is over; exit code."""
+class LiveTable:
+    """The status table: redrawn in place on a terminal (cursor up, clear), one plain block
+    per update when stdout is not one (a pipe, a log). Event lines go above it."""
+
+    def __init__(self, out: Any) -> None:
+        self.out = out
+        self.tty = bool(getattr(out, "isatty", lambda: False)())
+        self.drawn = 0  # lines of the table on the screen now
+        self._lock = threading.Lock()
+
+    def show(self, text: str) -> None:
+        with self._lock:
+            if self.tty and self.drawn:
+                self.out.write(f"\x1b[{self.drawn}F\x1b[J")
+            self.out.write(text + "\n")
+            self.out.flush()
+            self.drawn = text.count("\n") + 1 if self.tty else 0
+
+    def above(self, line: str) -> None:
+        """A line printed above the table (which is drawn again at the next update)."""
+        with self._lock:
+            if self.tty and self.drawn:
+                self.out.write(f"\x1b[{self.drawn}F\x1b[J")
+                self.drawn = 0
+            self.out.write(line + "\n")
+            self.out.flush()
+
+
+def _waiting_for(w: Watcher, names: list[str], mission_id: str | None) -> str:
+    """What a mission waits for: robots not seen, not on it, or stopped on a fault."""
+    with w.lock:
+        states = {n: w.states.get(n) for n in names}
+        alive = set(w.alive)
+    notes = []
+    for n, st in states.items():
+        if n not in alive and st is None:
+            notes.append(f"{n} not seen")
+        elif n not in alive:
+            notes.append(f"{n} gone (daemon stopped or unreachable)")
+        elif st is not None and mission_id and st.mission != mission_id:
+            notes.append(f"{n} is not on mission {mission_id} (restarted? {st.mode})")
+        elif st is not None and st.mode == "leader-lost":
+            notes.append(f"{n} waits for its leader")
+        elif st is not None and st.mode in ("lost", "motors-off", "stalled", "estop"):
+            notes.append(f"{n} {st.mode}")
+    return "; ".join(notes)
+
+
+def _header(mission_id: str | None, waiting: str) -> str:
+    line = time.strftime("%H:%M:%S") + (f"  mission {mission_id}" if mission_id else "")
+    return line + (f"  waiting: {waiting}" if waiting else "")
+
+
+def _watch(w: Watcher, names: list[str], until: float, mission_id: str,
+           mission: Any) -> int:
+    """The live table until the mission is over, then the figures of `p3dx run`; exit code."""
+    from p3dx.fleet.summary import MissionTrace
+
+    trace = MissionTrace(mission, names)
+    w.trace = (mission_id, trace)
+    live = LiveTable(w.out)
+    w.live = live
     started = False
     while time.time() < until:
-        time.sleep(1.0)
-        print(time.strftime("%H:%M:%S") + (f"  mission {mission_id}" if mission_id else ""),
-              flush=True)
-        print(w.table(names), flush=True)
+        time.sleep(0.5)
+        live.show(_header(mission_id, _waiting_for(w, names, mission_id)) + "\n"
+                  + w.table(names))
         with w.lock:
             states = [w.states.get(n) for n in names]
         ours = [s for s in states if s is not None and s.mission == mission_id]
         if any(s.mode not in ("waiting", "idle") for s in ours):
             started = True
-        if mission_id and started and len(ours) == len(names) \
-                and all(s.mode in _END_MODES for s in ours):
+        if started and len(ours) == len(names) and all(s.mode in _END_MODES for s in ours):
             break
+    w.live = None
     with w.lock:
         final = [w.states.get(n) for n in names]
+        metrics = trace.metrics()
+    if metrics is not None:
+        from p3dx.tools.run import print_table
+
+        print_table(mission, metrics, f"fleet of {len(names)} daemons (their odometry)",
+                    {"wall_s": mission.duration_s}, w.out)
     bad = [n for n, s in zip(names, final, strict=True) if s is None or s.mode != "done"]
     if bad:
-        print(f"  not done: {', '.join(bad)}", flush=True)
+        why = _waiting_for(w, names, mission_id)
+        print(f"  not done: {', '.join(bad)}" + (f" ({why})" if why else ""), file=w.out,
+              flush=True)
         return 1
-    print("  mission done", flush=True)
+    print("  mission done", file=w.out, flush=True)
     return 0
 
 
@@ -326,6 +456,10 @@ def run(args: argparse.Namespace) -> int:
         return fleet_keys.run(args)
     if args.action == "start":
         return _start(args)
+    if args.action == "demo":
+        from p3dx.tools import fleet_demo
+
+        return fleet_demo.run(args)
     bus, w, fleet = _open(args)
     FL = w.FL
     try:
@@ -337,22 +471,35 @@ def run(args: argparse.Namespace) -> int:
             w.bus.publish(FL.mission_key(fleet), FL.encode(msg))
             w.settle(0.3)
             robots = set(w.alive)
-            missing = w.send(msg, robots, args.timeout)
-            done = sorted(robots - missing)
-            print(f"{args.action}: acknowledged by {', '.join(done) or 'nobody'}"
-                  + (f"; no answer from {', '.join(sorted(missing))}" if missing else ""))
             if not robots:
                 print(f"{args.action}: no robot of fleet {fleet} seen (sent anyway)")
-            return 1 if missing or not robots else 0
+                return 1
+            missing = w.send(msg, robots, args.timeout)
+            return w.verdict(args.action, msg, robots, missing)
         if args.action == "status":
             w.settle(0.5)
+            with w.lock:
+                seen = set(w.alive) | set(w.states)
+            if not seen:
+                print(f"status: no robot of fleet {fleet} seen on "
+                      f"{', '.join(w.bus.config.connect) or '-'} (daemons running? endpoints "
+                      "right?)")
+                return 1
             if args.once:
                 print(w.table())
                 return 0
+            live = LiveTable(sys.stdout)
+            w.live = live
             while True:
-                print(time.strftime("%H:%M:%S"), flush=True)
-                print(w.table(), flush=True)
-                time.sleep(1.0)
+                with w.lock:
+                    running = {s.mission for s in w.states.values()
+                               if s.mission and s.mode in ("waiting", "track", "posture",
+                                                           "leader-lost")}
+                    names = sorted(set(w.alive) | set(w.states))
+                mid = running.pop() if len(running) == 1 else None
+                live.show(_header(mid, _waiting_for(w, names, mid) if mid else "") + "\n"
+                          + w.table())
+                time.sleep(0.5)
         if args.action == "formation":
             return _formation(args, w, sender)
         raise ToolError(f"unknown action {args.action}")
@@ -384,23 +531,38 @@ def _formation(args: argparse.Namespace, w: Watcher, sender: str) -> int:
     shape = load(args.shape, "shape", ToolError)
     if not isinstance(shape, dict):
         raise ToolError("shape: expected a mapping such as {column: {spacing_m: 0.8}}")
+    w.settle(0.5)  # every robot's latest state: all robots on the mission must answer
     mission_id, states = _running_mission(w, args.timeout)
     # Mission time now, from a running robot's sample counter and SIP time.
     s = states[0]
     t_now = (s.t_s or 0.0) + (time.time() - s.t_sip)
     t_s = round(t_now + args.delay, 3)
     msg = FL.FormationMsg(sender, time.time(), 1, mission_id, t_s, shape, args.blend)
-    robots = {x.sender for x in states}
+    # Every robot on the mission must take it (all change together), not only those seen
+    # driving at this instant.
+    with w.lock:
+        robots = {x.sender for x in w.states.values() if x.mission == mission_id} \
+            | {x.sender for x in states}
     missing = w.send(msg, robots, args.timeout)
-    print(f"formation change at mission time {t_s:g} s sent to {', '.join(sorted(robots))}"
-          + (f"; no answer from {', '.join(sorted(missing))}" if missing else ""))
-    return 1 if missing else 0
+    return w.verdict(f"formation change at mission time {t_s:g} s", msg, robots, missing)
+
+
+def mission_path(name: str) -> Path:
+    """A mission file, or the bundled mission of that name (as `p3dx run` takes them)."""
+    from p3dx.paths import fixture
+
+    path = Path(name)
+    if not path.exists():
+        alt = fixture("missions", name if name.endswith(".yaml") else name + ".yaml")
+        if alt.exists():
+            return alt
+    return path
 
 
 def _start(args: argparse.Namespace) -> int:
     from p3dx.control.mission import MissionError, load_mission
 
-    path = Path(args.mission)
+    path = mission_path(args.mission)
     try:
         mission = load_mission(path)
         text = path.read_text()
@@ -409,7 +571,9 @@ def _start(args: argparse.Namespace) -> int:
     if args.duration is not None:
         if not args.duration > 0:
             raise ToolError(f"--duration: expected seconds > 0, got {args.duration}")
-        data = yaml.safe_load(text)
+        from p3dx.safe_yaml import load
+
+        data = load(text, str(path), ToolError)
         data["duration_s"] = min(float(args.duration), mission.duration_s)
         text = yaml.safe_dump(data, sort_keys=False)
         mission = load_mission_text(text, str(path))
@@ -427,19 +591,24 @@ def _start(args: argparse.Namespace) -> int:
         start_t = time.time() + args.delay
         mission_id = f"{mission.name}-{int(start_t * 1000) % 10**9}"
         msg = FL.StartMsg(_sender(bus), time.time(), 1, mission_id, start_t, text, path.name)
-        silent = w.send(msg, set(names) - missing, args.timeout)
+        robots = set(names) - missing
+        silent = w.send(msg, robots, args.timeout)
         print(f"mission {mission_id} ({mission.name}, {mission.duration_s:g} s, robots "
-              f"{', '.join(names)}) starts at {time.strftime('%H:%M:%S', time.localtime(start_t))}"
-              + (f"; no answer from {', '.join(sorted(silent))}" if silent else ""), flush=True)
-        with w.lock:
-            errors = [(r, t) for r, lvl, t in w.events if lvl == "error" and r in names]
-        if errors:
-            for robot, text_ in errors:
-                print(f"  [{robot}] {text_}")
+              f"{', '.join(names)}) starts at {time.strftime('%H:%M:%S', time.localtime(start_t))}",
+              flush=True)
+        # --force: the robots not seen are left out knowingly; every other must accept.
+        code = w.verdict("start", msg, robots if args.force else set(names),
+                         silent if args.force else silent | missing)
+        if code != 0:
+            # Some robot will not run it: nobody should (a formation with a hole).
+            stop = FL.StopMsg(_sender(bus), time.time(), 2, mission_id, "not every robot accepted")
+            w.send(stop, robots, 1.0)
+            print(f"  mission {mission_id} stopped: not every robot accepted it", flush=True)
+            return code
         if args.detach:
-            return 1 if silent or errors else 0
+            return 0
         try:
-            return _watch(w, names, start_t + mission.duration_s + 5.0, mission_id)
+            return _watch(w, names, start_t + mission.duration_s + 5.0, mission_id, mission)
         except KeyboardInterrupt:
             stop = FL.StopMsg(_sender(bus), time.time(), 2, mission_id,
                               "Ctrl-C in p3dx fleet start")

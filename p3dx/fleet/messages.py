@@ -386,12 +386,20 @@ class Counters:
         self.counts: Counter[str] = Counter()
         self.last_error: str | None = None
 
-    def reject(self, err: MessageError | str, text: str | None = None) -> None:
+    def reject(self, err: MessageError | str, text: str | None = None, *,
+               remember: bool = True) -> None:
+        """Count a rejection; ``remember``: it becomes `last_error` (False for a request
+        answered to its sender, which must leave no stale error behind)."""
         reason = err.reason if isinstance(err, MessageError) else err
         message = err.text if isinstance(err, MessageError) else (text or reason)
         with self._lock:
             self.rejected[reason] += 1
-            self.last_error = f"rejected ({reason}): {message}"[:MAX_TEXT]
+            if remember:
+                self.last_error = f"rejected ({reason}): {message}"[:MAX_TEXT]
+
+    def clear_error(self) -> None:
+        with self._lock:
+            self.last_error = None
 
     def count(self, name: str, n: int = 1) -> None:
         with self._lock:

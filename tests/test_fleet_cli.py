@@ -1,0 +1,98 @@
+"""`p3dx fleet` as the README shows it: the walkthrough's commands run exactly as printed
+against `p3dx fleet demo` (emulated robots, daemons, Zenoh on free loopback ports), every
+command's answers (accepted / rejected with the reason / no answer), the live table."""
+
+from __future__ import annotations
+
+import io
+import os
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+README = Path(__file__).resolve().parent.parent / "README.md"
+
+
+def fleet_walkthrough() -> list[str]:
+    """The commands of the first ```sh block of the README's fleet section."""
+    text = README.read_text()
+    section = text[text.index("\n## The fleet\n"):]
+    section = section[:section.index("\n## ", 5)]
+    block = re.search(r"```sh\n(.*?)```", section, re.S)
+    assert block, "the README's fleet section has no ```sh block"
+    return [line.strip() for line in block.group(1).splitlines()
+            if line.strip() and not line.strip().startswith("#")]
+
+
+def _sh(cmd: str, cwd: Path, timeout: float = 90.0) -> subprocess.CompletedProcess[str]:
+    env = dict(os.environ)
+    env["PATH"] = f"{Path(sys.executable).parent}{os.pathsep}{env.get('PATH', '')}"
+    env.pop("P3DX_FLEET", None)
+    return subprocess.run(cmd, shell=True, cwd=cwd, env=env, capture_output=True, text=True,
+                          timeout=timeout)
+
+
+@pytest.mark.timeout(240)
+def test_the_readme_fleet_walkthrough_runs_verbatim(tmp_path: Path) -> None:
+    commands = fleet_walkthrough()
+    assert commands[0] == "p3dx fleet demo" and commands[-1] == "p3dx fleet demo --stop"
+    out: dict[str, str] = {}
+    try:
+        for cmd in commands:
+            if cmd.startswith("p3dx fleet formation"):
+                # First a mistyped shape: rejected by every robot, said so, exit 1, and no
+                # error left in their states.
+                bad = _sh('p3dx fleet formation "{colum: {spacing_m: 0.8}}"', tmp_path)
+                assert bad.returncode == 1, bad.stdout + bad.stderr
+                for robot in ("r1", "r2", "r3"):
+                    assert re.search(rf"rejected by {robot}: .*colum: unknown shape",
+                                     bad.stdout), bad.stdout
+                assert "accepted by nobody" in bad.stdout
+                status = _sh("p3dx fleet status --once", tmp_path)
+                assert "colum" not in status.stdout and "rejected" not in status.stdout, \
+                    status.stdout
+                # No fleet config where one is looked for: one line naming the search order.
+                elsewhere = tmp_path / "elsewhere"
+                elsewhere.mkdir()
+                none = _sh("p3dx fleet status --once", elsewhere)
+                assert none.returncode == 2 and "P3DX_FLEET" in none.stderr, none.stderr
+            r = _sh(cmd, tmp_path)
+            out[cmd] = r.stdout
+            assert r.returncode == 0, f"{cmd}: exit {r.returncode}\n{r.stdout}\n{r.stderr}"
+    finally:
+        if (tmp_path / "fleet.yaml").exists():
+            _sh("p3dx fleet demo --stop", tmp_path)
+    status = out["p3dx fleet status --once"]
+    assert all(re.search(rf"r{i}\s+idle", status) for i in (1, 2, 3)), status
+    watched = out["p3dx fleet start exp-line --duration 6 --in 1"]
+    assert "start: accepted by r1, r2, r3" in watched
+    assert "ss max" in watched and "mission done" in watched, watched  # p3dx run's figures
+    assert re.search(r"\n  r2 +\d+\.\d", watched), watched
+    assert "accepted by r1, r2, r3" in out["p3dx fleet formation \"{column: {spacing_m: 0.8}}\""]
+    assert "estop: accepted by r1, r2, r3" in out["p3dx fleet estop"]
+    assert "already running" not in out["p3dx fleet start exp-line --in 1 --detach"]
+    assert not (tmp_path / "fleet.yaml").exists()
+
+
+def test_the_live_table_is_redrawn_in_place_on_a_terminal_only() -> None:
+    from p3dx.tools.fleet import LiveTable
+
+    class Tty(io.StringIO):
+        def isatty(self) -> bool:
+            return True
+
+    tty, pipe = Tty(), io.StringIO()
+    for out in (tty, pipe):
+        live = LiveTable(out)
+        live.show("head\nrow 1\nrow 2")
+        live.above("  [r1] info: event")
+        live.show("head\nrow 1\nrow 2")
+        live.show("head\nrow 1\nrow 3")
+    # on a terminal: back over the 3 lines of the table, cleared, drawn again
+    assert tty.getvalue().count("\x1b[3F\x1b[J") == 2
+    assert tty.getvalue().endswith("head\nrow 1\nrow 3\n")
+    # not a terminal: plain blocks, no escape sequences
+    assert "\x1b" not in pipe.getvalue() and pipe.getvalue().count("head\n") == 3
