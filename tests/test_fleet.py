@@ -729,7 +729,7 @@ def test_three_daemons_fly_a_formation_and_stop_safely(tmp_path: Path) -> None:
         time.sleep(max(0.0, start_t + 32.0 - time.time()))
         estop = h.cli("estop")
         assert estop.returncode == 0, estop.stdout + estop.stderr
-        assert "acknowledged by r1, r2, r3" in estop.stdout
+        assert "estop: accepted by r1, r2, r3" in estop.stdout
         time.sleep(1.5)
         after_estop = time.time()
 
