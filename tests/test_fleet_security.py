@@ -562,7 +562,7 @@ def test_non_operators_cannot_command_and_an_operators_estop_is_fast_over_tls(
         # 5. The operator's e-stop: E_STOP at every robot within 0.2 s of the message.
         estop = fleet.cli("estop")
         assert estop.returncode == 0, estop.stdout + estop.stderr
-        assert "acknowledged by r1, r2, r3" in estop.stdout, estop.stdout
+        assert "estop: accepted by r1, r2, r3" in estop.stdout, estop.stdout
         assert _wait(lambda: all(watch[r].mode == "estop" for r in ROBOTS), 2.0)
         fleet.close()  # the logs complete
         latency = {}
