@@ -384,7 +384,8 @@ def test_missions_from_the_network_are_bounded() -> None:
     bomb = "a: &a [x, x, x, x, x, x, x, x, x, x]\n" + "".join(
         f"{c}: &{c} [*{p}, *{p}, *{p}, *{p}, *{p}, *{p}, *{p}, *{p}, *{p}, *{p}]\n"
         for p, c in zip("abcdefg", "bcdefgh", strict=True))
-    with pytest.raises(MissionError, match="nodes"):
+    # refused while parsing (the safe loader counts what aliases expand to), not after
+    with pytest.raises(MissionError, match=rf"more than {FL.MAX_MISSION_NODES} values"):
         FL.mission_data(bomb, "net")
     with pytest.raises(MissionError, match="not valid YAML"):
         FL.mission_data("name: [unclosed", "net")
