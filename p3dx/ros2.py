@@ -29,6 +29,7 @@ from collections.abc import Callable, Mapping
 from typing import Any
 
 from cyclonedds.core import (
+    DDSException,
     GuardCondition,
     InstanceState,
     Policy,
@@ -47,21 +48,13 @@ from cyclonedds.util import duration
 from p3dx import ros2_map as M
 from p3dx import ros2_msgs as R
 from p3dx.driver import RobotState
+from p3dx.errors import InputError
+from p3dx.ros2_map import DEFAULT_DISTRO, DISTROS, MAX_DOMAIN_ID
 
-__all__ = ["DISTROS", "Node", "Ros2Context", "RobotNode", "domain_id", "qos"]
+__all__ = ["DEFAULT_DISTRO", "DISTROS", "MAX_DOMAIN_ID", "Node", "Ros2ConfigError", "Ros2Context",
+           "RobotNode", "distro_name", "domain_id", "qos"]
 
 log = logging.getLogger("p3dx.ros2")
-
-#: ROS 2 distribution → bytes of a GID in ``ros_discovery_info`` (rmw_dds_common's Gid.msg:
-#: ``char[24]`` up to Humble, ``char[16]`` from Iron on).
-DISTROS: dict[str, int] = {"foxy": 24, "galactic": 24, "humble": 24,
-                           "iron": 16, "jazzy": 16, "kilted": 16, "rolling": 16}
-DEFAULT_DISTRO = "jazzy"
-
-# ROS's own range for domain ids with the default port mapping (ports 7400 + 250 * id fit in
-# 16 bits up to 232).
-MAX_DOMAIN_ID = 232
-
 
 def domain_id(explicit: int | None, env: Mapping[str, str] = os.environ) -> int:
     """``--domain`` if given, else ``ROS_DOMAIN_ID``, else 0 (ROS 2's rule). ValueError names
@@ -80,6 +73,18 @@ def domain_id(explicit: int | None, env: Mapping[str, str] = os.environ) -> int:
     if not 0 <= value <= MAX_DOMAIN_ID:
         raise ValueError(f"{where}: expected a domain id 0..{MAX_DOMAIN_ID}, got {value}")
     return value
+
+
+def distro_name(value: str | None, env: Mapping[str, str] = os.environ) -> str:
+    """``--ros-distro`` (or a config's ``ros_distro``) if given, else ``ROS_DISTRO`` if it is
+    one we know, else `DEFAULT_DISTRO`. ValueError for an unknown name given explicitly."""
+    if value is None:
+        name = env.get("ROS_DISTRO", "").strip().lower()
+        return name if name in DISTROS else DEFAULT_DISTRO
+    name = value.strip().lower()
+    if name not in DISTROS:
+        raise ValueError(f"expected one of {', '.join(DISTROS)}, got {value!r}")
+    return name
 
 
 def qos(*, reliable: bool = True, depth: int = 10, transient_local: bool = False) -> Qos:
@@ -102,6 +107,25 @@ QOS_CMD_VEL = qos(reliable=False, depth=10)  # a best-effort reader matches ever
 QOS_DISCOVERY = qos(depth=1, transient_local=True)
 
 
+class Ros2ConfigError(InputError):
+    """Cyclone DDS refused its configuration (``CYCLONEDDS_URI``): exit status 2."""
+
+
+def _participant(domain: int, env: Mapping[str, str] = os.environ) -> DomainParticipant:
+    """The context's participant; its USER_DATA ``enclave=/;`` makes the RMWs list it."""
+    try:
+        return DomainParticipant(domain, qos=Qos(Policy.Userdata(b"enclave=/;")))
+    except DDSException as exc:
+        uri = env.get("CYCLONEDDS_URI", "").strip()
+        if uri:
+            # Nearly always the file: unreadable, bad XML, an interface this computer lacks.
+            raise Ros2ConfigError(
+                f"CYCLONEDDS_URI={uri[:200]}: Cyclone DDS could not start on domain {domain} "
+                f"with it (is the file there, valid XML, its interface on this computer?): "
+                f"{exc}") from None
+        raise OSError(f"DDS domain {domain}: Cyclone DDS could not start: {exc}") from None
+
+
 class Ros2Context:
     """One DDS participant: what ROS 2 calls a context, holding one or more nodes."""
 
@@ -111,8 +135,7 @@ class Ros2Context:
         self.domain = domain_id(domain)
         self.distro = distro
         self._gid_size = DISTROS[distro]
-        self.participant = DomainParticipant(self.domain,
-                                             qos=Qos(Policy.Userdata(b"enclave=/;")))
+        self.participant = _participant(self.domain)
         self._topics: dict[str, Topic] = {}
         self._nodes: list[Node] = []
         self._lock = threading.Lock()

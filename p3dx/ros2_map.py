@@ -95,6 +95,57 @@ class Frames:
         return f"{self.prefix}sonar_{number}"
 
 
+#: ROS 2 distribution → bytes of a GID in ``ros_discovery_info`` (rmw_dds_common's Gid.msg:
+#: ``char[24]`` up to Humble, ``char[16]`` from Iron on).
+DISTROS: dict[str, int] = {"foxy": 24, "galactic": 24, "humble": 24,
+                           "iron": 16, "jazzy": 16, "kilted": 16, "rolling": 16}
+DEFAULT_DISTRO = "jazzy"
+
+# ROS's own range for domain ids with the default port mapping (ports 7400 + 250 * id fit in
+# 16 bits up to 232).
+MAX_DOMAIN_ID = 232
+
+
+@dataclass(frozen=True, slots=True)
+class Ros2Settings:
+    """A config file's ``ros2:`` section (the daemon's): where the robot appears."""
+
+    namespace: str
+    domain: int | None = None  # None: ROS_DOMAIN_ID, else 0
+    ros_distro: str | None = None  # None: ROS_DISTRO, else jazzy
+
+
+_ROS2_KEYS = ("namespace", "domain", "ros_distro")
+
+
+def parse_ros2_settings(value: object, default_namespace: str) -> Ros2Settings:
+    """``ros2: {namespace: r1, domain: 7, ros_distro: humble}`` (each optional; ``ros2: {}``
+    serves under the robot's name). ValueError names the field (``ros2.namespace: …``)."""
+    if value is None:
+        value = {}
+    if not isinstance(value, dict):
+        raise ValueError(f"ros2: expected a mapping such as {{namespace: r1}}, got {value!r}")
+    unknown = sorted(str(k) for k in value if k not in _ROS2_KEYS)
+    if unknown:
+        raise ValueError(f"ros2.{unknown[0]}: unknown field (expected {', '.join(_ROS2_KEYS)})")
+    ns = value.get("namespace", default_namespace)
+    if not isinstance(ns, str):
+        raise ValueError(f"ros2.namespace: expected a ROS namespace such as r1, got {ns!r}")
+    try:
+        ns = check_namespace(ns)
+    except ValueError as exc:
+        raise ValueError(f"ros2.namespace: {exc}") from None
+    domain = value.get("domain")
+    if domain is not None and (isinstance(domain, bool) or not isinstance(domain, int)
+                               or not 0 <= domain <= MAX_DOMAIN_ID):
+        raise ValueError(f"ros2.domain: expected a DDS domain id 0..{MAX_DOMAIN_ID}, "
+                         f"got {domain!r}")
+    distro = value.get("ros_distro")
+    if distro is not None and (not isinstance(distro, str) or distro not in DISTROS):
+        raise ValueError(f"ros2.ros_distro: expected one of {', '.join(DISTROS)}, got {distro!r}")
+    return Ros2Settings(ns, domain, distro)
+
+
 # -- time and rotation ----------------------------------------------------------------------
 
 def stamp(t_s: float) -> Time:

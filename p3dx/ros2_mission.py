@@ -16,6 +16,7 @@ shared frame ``world``:
 
 from __future__ import annotations
 
+import logging
 import math
 import time
 from collections.abc import Sequence
@@ -27,9 +28,12 @@ from p3dx import ros2_map as M
 from p3dx import ros2_msgs as R
 from p3dx.ros2 import QOS_DEFAULT, QOS_TF_STATIC, RobotNode, Ros2Context
 
-__all__ = ["MissionBridge", "WORLD_FRAME"]
+__all__ = ["DaemonBridge", "MissionBridge", "Ros2Fleet", "WORLD_FRAME"]
+
+log = logging.getLogger("p3dx.ros2")
 
 WORLD_FRAME = "world"
+MAX_PATH_POSES = 1000  # a long mission's path is sampled more sparsely, not without bound
 # The whole reference on a transient-local topic: a late RViz still draws it.
 _QOS_PATH = QOS_TF_STATIC
 
@@ -41,8 +45,9 @@ def _pose(x: float, y: float, yaw: float) -> R.Pose:
 
 def reference_path(reference: Any, duration_s: float, t_wall: float,
                    step_s: float = 0.5) -> R.Path:
-    """The reference from 0 to ``duration_s`` as a ``nav_msgs/Path`` in ``world`` (pure)."""
-    n = max(2, int(math.ceil(duration_s / step_s)) + 1)
+    """The reference from 0 to ``duration_s`` as a ``nav_msgs/Path`` in ``world`` (pure),
+    every ``step_s`` (or sparser: at most `MAX_PATH_POSES` poses)."""
+    n = min(MAX_PATH_POSES, max(2, int(math.ceil(duration_s / step_s)) + 1))
     ts = np.linspace(0.0, duration_s, n)
     ref = reference.sample(ts)
     header = R.Header(stamp=M.stamp(t_wall), frame_id=WORLD_FRAME)
@@ -94,8 +99,11 @@ class MissionBridge:
     def step(self, k: int, xi_d: Any) -> None:
         """Publish the desired places of step ``k`` (call once per control step)."""
         t = k * self.mission.t0_s
-        heading = float(self.mission.reference.sample(t).psi)
-        self._desired.write(desired_places(xi_d, heading, time.time()))
+        try:
+            heading = float(self.mission.reference.sample(t).psi)
+            self._desired.write(desired_places(xi_d, heading, time.time()))
+        except Exception:  # noqa: BLE001 - a DDS hiccup must not stop the mission
+            log.exception("/mission/desired not published")
 
     def close(self) -> None:
         for node in self.nodes:
@@ -116,3 +124,53 @@ class Ros2Fleet:
 
     def __getattr__(self, name: str) -> Any:
         return getattr(self._fleet, name)
+
+
+class DaemonBridge:
+    """One daemon's robot on ROS 2 (the config's ``ros2:`` section): its driver topics under
+    the namespace, no command topics (the daemon never takes a command from the network), and
+    while a mission runs ``/mission/reference`` (that mission's Path, as every daemon of the
+    fleet publishes it) and ``<ns>/desired`` (geometry_msgs/PoseStamped: this robot's desired
+    place each step), in the frame ``world`` (the fleet's frame) with ``world`` → ``<ns>/odom``
+    the identity: the daemon's odometry runs in the fleet's frame (or from each mission's
+    start in it)."""
+
+    def __init__(self, settings: M.Ros2Settings, robot: Any) -> None:
+        from p3dx.ros2 import distro_name
+
+        self.context = Ros2Context(settings.domain, distro_name(settings.ros_distro))
+        self.robot_node = RobotNode(self.context, robot, settings.namespace,
+                                    accept_commands=False)
+        node = self.robot_node.node
+        self._path = node.publisher("/mission/reference", R.Path, _QOS_PATH)
+        self._desired = node.publisher("desired", R.PoseStamped, QOS_DEFAULT)
+        tf_static = node.publisher("/tf_static", R.TFMessage, QOS_TF_STATIC)
+        header = R.Header(stamp=M.stamp(time.time()), frame_id=WORLD_FRAME)
+        tf_static.write(M.tf_message([R.TransformStamped(
+            header=header, child_frame_id=M.Frames.for_namespace(settings.namespace).odom,
+            transform=R.Transform())]))
+        self.context.announce()
+
+    def mission_started(self, mission: Any, start_wall: float) -> None:
+        """A mission was installed: its reference goes out (stamped from its start time)."""
+        try:
+            self._path.write(reference_path(mission.reference, mission.duration_s, start_wall))
+        except Exception:  # noqa: BLE001 - the mission runs whether ROS 2 sees it or not
+            log.exception("/mission/reference not published")
+
+    def step(self, mission: Any, k: int | None, xi_d: tuple[float, float] | None) -> None:
+        """This robot's desired place at step ``k`` of ``mission`` (the one the step ran: a
+        new mission's first steps may come before `mission_started` is called)."""
+        if k is None or xi_d is None:
+            return
+        try:
+            heading = float(mission.reference.sample(k * mission.t0_s).psi)
+            self._desired.write(R.PoseStamped(
+                header=R.Header(stamp=M.stamp(time.time()), frame_id=WORLD_FRAME),
+                pose=_pose(xi_d[0], xi_d[1], heading)))
+        except Exception:  # noqa: BLE001 - called from the control step: never stop it
+            log.exception("desired place not published")
+
+    def close(self) -> None:
+        self.robot_node.close()
+        self.context.close()

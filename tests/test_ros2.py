@@ -575,37 +575,74 @@ def test_cmd_vel_drives_the_robot_and_silence_stops_it(bench: Bench) -> None:
     assert yaw_of(odom.pose.pose.orientation) == pytest.approx(yaw, abs=0.02)
 
 
+NASTY = [math.nan, math.inf, -math.inf, 1e300, -1e300, 50.0, -50.0, 0.2, -0.2]
+FLOOD_N, FLOOD_HZ = 1500, 1000.0
+
+
+def flood_twist(k: int) -> Twist:
+    """The k-th Twist of the flood: huge and broken values, the sign alternating every 200 so
+    that the robot stays near where it is."""
+    return Twist(Vector3(NASTY[k % len(NASTY)] * (1 if (k // 200) % 2 else -1)),
+                 Vector3(0.0, 0.0, NASTY[(k * 7) % len(NASTY)]))
+
+
+# The flood comes from a process of its own: 1 kHz from a thread of this process, which also
+# runs the emulator, is not what a loaded CI machine gives (it measured 260-400 Hz).
+FLOOD_PEER = """
+import json, sys, time
+sys.path.insert(0, sys.argv[1])
+from cyclonedds.domain import DomainParticipant
+from cyclonedds.pub import DataWriter
+from cyclonedds.topic import Topic
+from test_ros2 import DEFAULT, FLOOD_HZ, FLOOD_N, Twist, flood_twist
+
+dp = DomainParticipant(int(sys.argv[2]))
+writer = DataWriter(dp, Topic(dp, "rt/r1/cmd_vel", Twist), qos=DEFAULT)
+end = time.monotonic() + 10.0
+while not writer.get_matched_subscriptions() and time.monotonic() < end:
+    time.sleep(0.01)
+samples = [flood_twist(k) for k in range(FLOOD_N)]
+t0 = time.monotonic()
+for k, twist in enumerate(samples):
+    writer.write(twist)
+    ahead = t0 + (k + 1) / FLOOD_HZ - time.monotonic()
+    if ahead > 0.0:  # behind: catch up at once (even sleep(0) gives the CPU away)
+        time.sleep(ahead)
+print(json.dumps({"sent": FLOOD_N, "seconds": time.monotonic() - t0}), flush=True)
+"""
+
+
 def test_nan_huge_values_and_a_1khz_flood_never_pass_the_limits(bench: Bench) -> None:
     enable_motors(bench)
     odom_r = bench.reader("rt/r1/odom", Odometry)
     take_until(odom_r, 100, 0.05)
     vmax, wmax = PARAMS.trans_vel_max_mps, PARAMS.rot_vel_max_radps
-    nasty = [math.nan, math.inf, -math.inf, 1e300, -1e300, 50.0, -50.0, 0.2, -0.2]
-
-    def make(k: int) -> Twist:
-        # huge and broken values, with the sign alternating so the robot stays near the start
-        return Twist(Vector3(nasty[k % len(nasty)] * (1 if (k // 200) % 2 else -1)),
-                     Vector3(0.0, 0.0, nasty[(k * 7) % len(nasty)]))
-
     vel0 = bench.fw.stats.commands["VEL"]
     worst_u = worst_w = 0.0
     odoms: list[Odometry] = []
-    with Publisher(bench, make, 1000.0) as pub:
-        end = time.monotonic() + 1.5
-        while time.monotonic() < end:
-            u, w = bench.true_speed()
-            worst_u, worst_w = max(worst_u, abs(u)), max(worst_w, abs(w))
-            odoms += [o for o in odom_r.take(N=32) if isinstance(o, Odometry)]
-            time.sleep(0.005)
-    sent = pub.count
+    flood = subprocess.Popen(
+        [sys.executable, "-c", FLOOD_PEER, str(Path(__file__).parent), str(DOMAIN)],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        env=dict(os.environ, CYCLONEDDS_URI=LOOPBACK.as_uri()))
+    while flood.poll() is None:
+        u, w = bench.true_speed()
+        worst_u, worst_w = max(worst_u, abs(u)), max(worst_w, abs(w))
+        odoms += [o for o in odom_r.take(N=32) if isinstance(o, Odometry)]
+        time.sleep(0.005)
+    out, err = flood.communicate()
+    assert flood.returncode == 0, err
+    report = json.loads(out)
+    sent, seconds = report["sent"], report["seconds"]
+    rate = sent / seconds
+    print(f"flood: {sent} Twists in {seconds:.2f} s ({rate:.0f} Hz)")
+    assert rate > 500  # it was a flood (paced at 1 kHz; a loaded machine comes short)
     vels = bench.fw.stats.commands["VEL"] - vel0
-    assert sent > 800  # it was a flood
     assert worst_u <= vmax + 0.01 and worst_w <= wmax + 0.02
     # the driver kept its SIP cycle (10 Hz: no gap in odom) and the link was not flooded: at
     # most one VEL per 20 ms reached the firmware
     stamps = [o.header.stamp.sec + o.header.stamp.nanosec * 1e-9 for o in odoms]
     assert len(odoms) >= 13 and max(b - a for a, b in pairwise(stamps)) < 0.2
-    assert vels <= 1.5 / 0.02 + 10
+    assert vels <= seconds / 0.02 + 10
     # the last Twist of the flood: whatever it was, the robot is not left beyond a stop/limit,
     # and the driver answers at once afterwards
     with Publisher(bench, lambda k: Twist(Vector3(math.nan)), 10.0):
@@ -700,4 +737,157 @@ def test_a_realtime_mission_on_ros2_shows_robots_reference_and_places(
     # a mission takes no command from the network: its participant, whose writers we saw,
     # has no reader at all (no cmd_vel, enable_motors, e_stop)
     assert {"rt/r1/odom", "rt/mission/desired", "rt/mission/reference"} <= pubs
+    assert not {n for n in subs if n.startswith("rt/")}, subs
+
+
+# ---------------------------------------------------------------------------------------------
+# The daemon's `ros2:` section: its robot and its mission on ROS 2, never a command from it
+
+DAEMON_DOMAIN = DOMAIN + 2
+
+
+def _free_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.mark.timeout(120)
+def test_a_daemon_with_a_ros2_section_serves_its_robot_and_mission(
+        loopback: None, tmp_path: Path) -> None:
+    import yaml
+
+    from p3dx import fleet as FL
+    from p3dx.control.mission import load_mission
+    from p3dx.fleet_run import axle_start
+    from p3dx.paths import fixture
+
+    mission_file = Path(fixture("missions", "exp-line.yaml"))
+    data = yaml.safe_load(mission_file.read_text())
+    data["duration_s"] = 5.0
+    data["reference"]["segments"][0]["line"]["duration_s"] = 5.0
+    text = yaml.safe_dump(data, sort_keys=False)
+    mission = load_mission(mission_file)
+    pose = axle_start(mission.robots[0].start, PARAMS.a_m)
+    world = World([RobotSpec(name="r1", pose=pose)])
+    server = Server(world, tcp_base=0)
+    thread = threading.Thread(target=server.serve_forever, daemon=True)
+    thread.start()
+    fw = world.firmwares[0]
+    endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    config = tmp_path / "r1.yaml"
+    config.write_text(yaml.safe_dump({
+        "fleet": "rosd", "robot": "r1", "url": f"socket://127.0.0.1:{server.endpoints[0].tcp[1]}",
+        "pose": {"x_m": pose[0], "y_m": pose[1], "yaw_deg": math.degrees(pose[2])},
+        "zenoh": {"listen": [endpoint]},
+        "ros2": {"namespace": "lab/r1", "domain": DAEMON_DOMAIN}}))
+    env = dict(os.environ, CYCLONEDDS_URI=LOOPBACK.as_uri())
+    for name in ("ROS_DOMAIN_ID", "ROS_DISTRO"):
+        env.pop(name, None)
+    err_path = tmp_path / "daemon.stderr"
+    with open(err_path, "w") as err_file:
+        proc = subprocess.Popen([sys.executable, "-m", "p3dx", "daemon", str(config)],
+                                stdout=subprocess.PIPE, stderr=err_file, text=True, env=env)
+    bus: Any = None
+    cmd_stop = threading.Event()
+    try:
+        assert proc.stdout is not None
+        lines = [proc.stdout.readline(), proc.stdout.readline()]
+        assert lines[-1].strip() == "ready", (lines, err_path.read_text())
+        # The peer: a ROS 2 participant of its own, ROS names, types and QoS
+        dp = DomainParticipant(DAEMON_DOMAIN)
+
+        def reader(name: str, kind: type, qos: Qos = DEFAULT) -> DataReader:
+            return DataReader(dp, Topic(dp, name, kind), qos=qos)
+
+        pubs_r = BuiltinDataReader(dp, BuiltinTopicDcpsPublication)
+        subs_r = BuiltinDataReader(dp, BuiltinTopicDcpsSubscription)
+        odom_r = reader("rt/lab/r1/odom", Odometry)
+        desired_r = reader("rt/lab/r1/desired", PoseStamped)
+        # idle: the odometry in the fleet's frame (the config's pose) is the emulator's truth
+        idle = take_until(odom_r, 3, 10.0)
+        assert len(idle) >= 3, err_path.read_text()
+        o = idle[-1]
+        assert (o.header.frame_id, o.child_frame_id) == ("lab/r1/odom", "lab/r1/base_link")
+        assert o.pose.pose.position.x == pytest.approx(pose[0], abs=0.005)
+        assert o.pose.pose.position.y == pytest.approx(pose[1], abs=0.005)
+
+        # Someone on the ROS 2 network insists on turning the robot, all along
+        def turn() -> None:
+            writer = DataWriter(dp, Topic(dp, "rt/lab/r1/cmd_vel", Twist), qos=DEFAULT)
+            while not cmd_stop.wait(0.05):
+                writer.write(Twist(Vector3(0.0), Vector3(0.0, 0.0, 1.0)))
+
+        threading.Thread(target=turn, daemon=True).start()
+        # The operator starts the mission over the fleet's Zenoh network
+        bus = FL.Bus("rosd", FL.BusConfig((), (endpoint,)))
+        states: list[Any] = []
+        bus.subscribe(FL.state_key("rosd", "r1"), lambda p, k, t: states.append(FL.decode(p)))
+        assert wait_for(lambda: states, 10.0), "no state from the daemon"
+        start_t = time.time() + 1.0
+        bus.publish(FL.mission_key("rosd"),
+                    FL.encode(FL.StartMsg("cli", time.time(), 1, "m-1", start_t, text)))
+        worst_w = top_u = 0.0
+        places: list[PoseStamped] = []
+        while time.time() < start_t + 5.5:
+            u, w = fw.true_state()[3:]
+            worst_w, top_u = max(worst_w, abs(w)), max(top_u, u)
+            places += [p for p in desired_r.take(N=32) if isinstance(p, PoseStamped)]
+            time.sleep(0.01)
+        paths = take_until(reader("rt/mission/reference", PathMsg,
+                                  ros_qos(depth=1, transient_local=True)), 1, 3.0)  # late joiner
+        statics = take_until(reader("rt/tf_static", TFMessage,
+                                    ros_qos(depth=10, transient_local=True)), 2, 3.0)
+        infos = take_until(reader("ros_discovery_info", ParticipantEntitiesInfo,
+                                  ros_qos(depth=1, transient_local=True)), 1, 3.0)
+        take_until(odom_r, 1000, 0.05)
+        last_odom = take_until(odom_r, 1, 1.0)[-1]
+        x, y, _ = fw.true_pose()
+        pubs = {s.topic_name for s in pubs_r.take(N=256) if s.participant_key != dp.guid}
+        subs = {s.topic_name for s in subs_r.take(N=256) if s.participant_key != dp.guid}
+        cmd_stop.set()
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(15) == 0, err_path.read_text()
+    finally:
+        cmd_stop.set()
+        if bus is not None:
+            bus.close()
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(5)
+        server.stop()
+        thread.join(5)
+        server.close()
+    errors = err_path.read_text()
+    assert "Traceback" not in errors, errors
+    # The mission drove the robot along its line; the network's turn never reached it
+    assert top_u > 0.25 and worst_w < 0.2, (top_u, worst_w)
+    assert wait_for(lambda: fw.state != "open", 3.0)
+    assert fw.targets == (0.0, 0.0) and not fw.motors_enabled  # SIGTERM: stopped, closed
+    # its odometry, in the fleet's frame, where the robot truly is
+    assert last_odom.pose.pose.position.x == pytest.approx(x, abs=0.01)
+    assert last_odom.pose.pose.position.y == pytest.approx(y, abs=0.01)
+    # the reference, stamped from the mission's start, and the leader's places on it
+    path = paths[-1]
+    assert path.header.frame_id == "world"
+    assert path.header.stamp.sec + path.header.stamp.nanosec * 1e-9 == pytest.approx(start_t,
+                                                                                     abs=1e-6)
+    ref = mission.reference.sample(0.0)
+    assert (path.poses[0].pose.position.x, path.poses[0].pose.position.y) == pytest.approx(
+        (float(ref.x), float(ref.y)), abs=1e-9)
+    assert len(places) >= 40, len(places)  # 10 Hz for 5 s
+    ref_line = mission.reference.sample(np.linspace(0.0, 5.0, 5001))
+    for p in places:
+        assert p.header.frame_id == "world"
+        assert min(np.hypot(ref_line.x - p.pose.position.x,
+                            ref_line.y - p.pose.position.y)) < 0.005
+    frames = {(t.header.frame_id, t.child_frame_id) for m in statics for t in m.transforms}
+    assert ("world", "lab/r1/odom") in frames and ("lab/r1/base_link", "lab/r1/sonar_0") in frames
+    nodes = {(n.node_namespace, n.node_name) for n in infos[-1].node_entities_info_seq}
+    assert ("/lab/r1", "p3dx") in nodes
+    # its topics, and no reader at all: the daemon takes no command from ROS 2
+    assert {"rt/lab/r1/odom", "rt/lab/r1/desired", "rt/mission/reference", "rt/tf",
+            "rt/tf_static", "rt/lab/r1/sonar", "rt/lab/r1/battery_state"} <= pubs, pubs
     assert not {n for n in subs if n.startswith("rt/")}, subs

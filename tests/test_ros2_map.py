@@ -235,3 +235,70 @@ def test_gate_refuses_while_estopped_and_when_not_accepting() -> None:
     assert gate.twist(0.3, 0.0, LIMITS, 2.0) == M.Velocity(0.3, 0.0)
     mission = M.CommandGate(accept=False)
     assert mission.twist(0.3, 0.0, LIMITS, 0.0) is None and mission.counters.refused == 1
+
+
+# -- the daemon config's `ros2:` section -------------------------------------------------------
+
+
+def _daemon(**ros2: object) -> dict[str, object]:
+    return {"fleet": "f", "robot": "r1", "url": "socket://127.0.0.1:8101", "ros2": ros2}
+
+
+def test_a_daemon_configs_ros2_section_defaults_to_the_robots_name() -> None:
+    from p3dx.fleet import parse_daemon_config
+
+    assert parse_daemon_config({"fleet": "f", "robot": "r1", "url": "x"}).ros2 is None
+    assert parse_daemon_config(_daemon()).ros2 == M.Ros2Settings("r1")
+    got = parse_daemon_config(_daemon(namespace="/lab/r1/", domain=7, ros_distro="humble"))
+    assert got.ros2 == M.Ros2Settings("lab/r1", 7, "humble")
+
+
+@pytest.mark.parametrize(("ros2", "field"), [
+    ({"namespace": "1r"}, "ros2.namespace"),
+    ({"namespace": "a//b"}, "ros2.namespace"),
+    ({"namespace": 3}, "ros2.namespace"),
+    ({"domain": 233}, "ros2.domain"),
+    ({"domain": -1}, "ros2.domain"),
+    ({"domain": True}, "ros2.domain"),
+    ({"domain": "7"}, "ros2.domain"),
+    ({"ros_distro": "noetic"}, "ros2.ros_distro"),
+    ({"ros_distro": ["jazzy"]}, "ros2.ros_distro"),
+    ({"namspace": "r1"}, "ros2.namspace"),
+])
+def test_bad_ros2_sections_name_the_file_and_field(ros2: dict[str, object], field: str) -> None:
+    from p3dx.fleet import ConfigError, parse_daemon_config
+
+    with pytest.raises(ConfigError, match=f"^r1.yaml: {field}: "):
+        parse_daemon_config(_daemon(**ros2), "r1.yaml")
+    with pytest.raises(ConfigError, match="^r1.yaml: ros2: expected a mapping"):
+        parse_daemon_config({**_daemon(), "ros2": "r1"}, "r1.yaml")
+
+
+def test_the_daemon_refuses_a_bad_ros2_section_with_exit_2(tmp_path, capsys) -> None:
+    import yaml
+
+    from p3dx.tools.cli import main
+
+    path = tmp_path / "r1.yaml"
+    path.write_text(yaml.safe_dump(_daemon(namespace="r 1")))
+    assert main(["daemon", str(path)]) == 2
+    err = capsys.readouterr().err
+    assert f"{path}: ros2.namespace: " in err and err.count("\n") == 1, err
+
+
+def test_a_bad_cyclonedds_config_is_named_before_the_robot_is_touched(tmp_path) -> None:
+    import subprocess
+    import sys
+
+    missing = (tmp_path / "nowhere.xml").as_uri()
+    env = {"PATH": "/usr/bin:/bin", "CYCLONEDDS_URI": missing}
+    # socket://…:9 would fail to connect: the DDS error must come first
+    got = subprocess.run([sys.executable, "-m", "p3dx", "ros2", "socket://127.0.0.1:9",
+                          "--domain", "41"], capture_output=True, text=True, env=env,
+                         timeout=60)
+    assert got.returncode == 2, got.stderr
+    # (Cyclone prints its own reason first: "can't open configuration file …")
+    last = got.stderr.strip().splitlines()[-1]
+    assert last.startswith(f"p3dx ros2: CYCLONEDDS_URI={missing}: Cyclone DDS could not"), \
+        got.stderr
+    assert "Traceback" not in got.stderr

@@ -117,6 +117,7 @@ class Daemon:
         from p3dx.fleet import Counters
 
         self.counters = Counters()
+        self.ros2: Any = None  # p3dx.ros2_mission.DaemonBridge with a `ros2:` config section
         self._closed = False
         self._security_warned: dict[str, float] = {}
 
@@ -166,6 +167,10 @@ class Daemon:
             self.bus.watch_links(self._on_link)
         robot.on_event(self._on_robot_event)
         robot.on_state(self.on_sip)
+        if getattr(cfg, "ros2", None) is not None:
+            from p3dx.tools.ros2 import daemon_bridge
+
+            self.ros2 = daemon_bridge(cfg.ros2, robot)
 
     def close(self) -> None:
         """Stop the robot, close the link (stop, ENABLE 0, CLOSE), leave the bus."""
@@ -183,6 +188,8 @@ class Daemon:
             finally:
                 self.bus.close()
         self._work.put(None)
+        if self.ros2 is not None:
+            self.ros2.close()
         if self.robot is not None:
             self.robot.close()
         if self._worker is not None:
@@ -300,6 +307,8 @@ class Daemon:
         # The state goes out right after the command: the followers get it at once.
         msg = self._publish_state(t_sip, own, st.battery_v)
         self._after_step(msg, decision, st, t_cmd, t_use, mode_changed, leader_name)
+        if self.ros2 is not None and decision is not None and role is not None:
+            self.ros2.step(role.full, decision.k, decision.xi_d)
 
     def _publish_state(self, t_sip: float, own: Any, battery_v: float | None) -> Any:
         from p3dx import fleet as FL
@@ -655,6 +664,8 @@ class Daemon:
         if cancelled:
             self._refuse_cancelled(msg.id, ref)
             return
+        if self.ros2 is not None:  # off the lock: the control step does not wait for it
+            self.ros2.mission_started(mission, msg.start_t)
         what = "leader" if index == 0 else f"follower {index} of {names[0]}"
         self.event("info", f"mission {msg.id} ({mission.name}, {mission.duration_s:g} s): "
                            f"{what}; starts in {msg.start_t - time.time():.2f} s", ref)

@@ -41,17 +41,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def _distro(value: str | None) -> str:
-    import os
+    from p3dx.ros2 import distro_name
 
-    from p3dx.ros2 import DEFAULT_DISTRO, DISTROS
-
-    if value is None:
-        env = os.environ.get("ROS_DISTRO", "").strip().lower()
-        return env if env in DISTROS else DEFAULT_DISTRO
-    name = value.strip().lower()
-    if name not in DISTROS:
-        raise ToolError(f"--ros-distro: expected one of {', '.join(DISTROS)}, got {value!r}")
-    return name
+    try:
+        return distro_name(value)
+    except ValueError as exc:
+        raise ToolError(f"--ros-distro: {exc}") from None
 
 
 def run(args: argparse.Namespace) -> int:
@@ -79,13 +74,14 @@ def run(args: argparse.Namespace) -> int:
     # SIGINT and SIGTERM end the serving loop; the robot is then stopped and closed in order.
     previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
     try:
-        try:
-            robot = Robot.connect(args.url, params=args.params, timeout=args.timeout,
-                                  name=namespace.replace("/", "_") or "robot")
-        except ParamsError as exc:
-            raise ToolError(str(exc)) from None
-        try:
-            with Ros2Context(domain, distro) as context:
+        # DDS first: a bad CYCLONEDDS_URI is reported before the robot is touched.
+        with Ros2Context(domain, distro) as context:
+            try:
+                robot = Robot.connect(args.url, params=args.params, timeout=args.timeout,
+                                      name=namespace.replace("/", "_") or "robot")
+            except ParamsError as exc:
+                raise ToolError(str(exc)) from None
+            try:
                 node = RobotNode(context, robot, namespace)
                 try:
                     if args.enable_motors:
@@ -101,8 +97,8 @@ def run(args: argparse.Namespace) -> int:
                 finally:
                     node.close()
                 counters = _counters(node)
-        finally:
-            robot.close()
+            finally:
+                robot.close()
     finally:
         for sig, handler in previous.items():
             signal.signal(sig, handler)
@@ -138,3 +134,11 @@ def mission_fleet(fleet: Any, mission: Any) -> tuple[Any, Any]:
     except ValueError as exc:
         raise ToolError(f"--ros2: {exc}") from None
     return Ros2Fleet(fleet, bridge), bridge
+
+
+def daemon_bridge(settings: Any, robot: Any) -> Any:
+    """The daemon's ``ros2:`` section: serve its robot on ROS 2 (no command topics)."""
+    require("cyclonedds", "ros2")
+    from p3dx.ros2_mission import DaemonBridge
+
+    return DaemonBridge(settings, robot)

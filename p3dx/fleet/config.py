@@ -57,6 +57,8 @@ class DaemonConfig:
     max_start_ahead_s: float = 60.0
     max_mission_s: float = 3600.0
     max_clock_skew_s: float = 1.0
+    #: the ``ros2:`` section (`p3dx.ros2_map.Ros2Settings`): serve the robot on ROS 2 too
+    ros2: Any = None
     source: str = "<config>"
 
 
@@ -139,6 +141,7 @@ def parse_bus_config(data: Any, source: str, where: str = "zenoh",
 
 DEFAULT_LISTEN = ("tcp/127.0.0.1:7447",)
 _DAEMON_KEYS = {"fleet", "robot", "url", "params", "pose", "log", "zenoh", "limits", "safety",
+                "ros2",
                 "security"}
 
 
@@ -217,7 +220,22 @@ def parse_daemon_config(data: Any, source: str = "<config>",
                                   86400.0),
         max_clock_skew_s=_cfg_number(safety, "max_clock_skew_s", source, "safety.", 1.0,
                                      0.001, 60.0),
+        ros2=_ros2(d, robot, source),
         source=source)
+
+
+def _ros2(d: dict[str, Any], robot: str, source: str) -> Any:
+    if "ros2" not in d:
+        return None
+    try:
+        from p3dx.ros2_map import parse_ros2_settings
+    except ImportError:
+        raise ConfigError(f"{source}: ros2: serving on ROS 2 needs the 'ros2' extra "
+                          f"(cyclonedds): pip install 'p3dx-bridge[ros2]'") from None
+    try:
+        return parse_ros2_settings(d["ros2"], robot)
+    except ValueError as exc:
+        raise ConfigError(f"{source}: {exc}") from None
 
 
 def load_daemon_config(path: str | Path) -> DaemonConfig:
