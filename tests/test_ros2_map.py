@@ -302,3 +302,52 @@ def test_a_bad_cyclonedds_config_is_named_before_the_robot_is_touched(tmp_path) 
     assert last.startswith(f"p3dx ros2: CYCLONEDDS_URI={missing}: Cyclone DDS could not"), \
         got.stderr
     assert "Traceback" not in got.stderr
+
+
+def test_bench_ros2_judges_both_latencies_against_2_ms() -> None:
+    from p3dx.tools import bench_ros2
+
+    got = bench_ros2.goals({"sip_to_odom_p99_ms": 1.5, "cmd_vel_to_wire_p99_ms": 2.4})
+    assert [(g.what, g.target, g.met) for g in got] == [
+        ("SIP -> odom written p99", 2.0, True), ("cmd_vel taken -> VEL sent p99", 2.0, False)]
+
+
+@pytest.mark.parametrize("name", ["loopback", "lab-multicast", "unicast-peers"])
+def test_the_bundled_cyclone_configs_are_ones_cyclone_accepts(name: str, tmp_path) -> None:
+    """Each README network config starts a participant (its interface made ``lo``: this machine
+    has no eth0); Cyclone refuses an unknown element, so a typo would fail here."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    text = (Path(__file__).resolve().parent.parent / "fixtures" / "ros2" / f"{name}.xml"
+            ).read_text()
+    assert "<NetworkInterface name=" in text
+    config = tmp_path / f"{name}.xml"
+    config.write_text(text.replace('name="eth0"', 'name="lo"'))
+    got = subprocess.run(
+        [sys.executable, "-c", "from cyclonedds.domain import DomainParticipant\n"
+                               "DomainParticipant(47)\nprint('started')"],
+        capture_output=True, text=True, timeout=60,
+        env={"PATH": "/usr/bin:/bin", "CYCLONEDDS_URI": config.as_uri()})
+    assert got.returncode == 0 and got.stdout == "started\n", got.stderr[-2000:]
+
+
+def test_the_domain_and_distro_follow_ros_2s_environment_unless_given() -> None:
+    from p3dx.ros2 import distro_name, domain_id
+
+    assert domain_id(None, {}) == 0 and domain_id(None, {"ROS_DOMAIN_ID": " "}) == 0
+    assert domain_id(None, {"ROS_DOMAIN_ID": "17"}) == 17
+    assert domain_id(3, {"ROS_DOMAIN_ID": "17"}) == 3  # --domain wins
+    with pytest.raises(ValueError, match="^ROS_DOMAIN_ID: expected an integer, got 'x'"):
+        domain_id(None, {"ROS_DOMAIN_ID": "x"})
+    with pytest.raises(ValueError, match="^ROS_DOMAIN_ID: expected a domain id 0..232, got 233"):
+        domain_id(None, {"ROS_DOMAIN_ID": "233"})
+    with pytest.raises(ValueError, match="^--domain: "):
+        domain_id(-1, {})
+    assert distro_name(None, {}) == "jazzy"
+    assert distro_name(None, {"ROS_DISTRO": "humble"}) == "humble"
+    assert distro_name(None, {"ROS_DISTRO": "noetic"}) == "jazzy"  # ROS 1's: not ours to judge
+    assert distro_name("Iron", {"ROS_DISTRO": "humble"}) == "iron"
+    with pytest.raises(ValueError, match="expected one of foxy, "):
+        distro_name("noetic", {})

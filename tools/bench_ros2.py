@@ -27,6 +27,7 @@ import threading
 import time
 from pathlib import Path
 
+from p3dx.tools.bench_goals import Goal, goal_lines, goals_json
 from p3dx.tools.cli import ToolError
 from p3dx.tools.extras import require
 
@@ -198,11 +199,9 @@ def run(args: argparse.Namespace) -> int:
         "command_timeouts": sum(c["command_timeouts"] for c in counters),
         "publish_errors": errors,
         "cpus": os.cpu_count(),
-        "goal_latency_p99_ms": GOAL_P99_MS,
     }
-    met = (figures["sip_to_odom_p99_ms"] <= GOAL_P99_MS
-           and figures["cmd_vel_to_wire_p99_ms"] <= GOAL_P99_MS)
-    figures["goal_met"] = met
+    met = goals(figures)
+    figures |= goals_json(met)
     if args.json:
         print(json.dumps(figures))
     else:
@@ -210,19 +209,27 @@ def run(args: argparse.Namespace) -> int:
               f"per robot from a peer process, {figures['window_s']} s")
         print(f"  SIP -> odom written        p50 {figures['sip_to_odom_p50_ms']:.3f} ms   "
               f"p99 {figures['sip_to_odom_p99_ms']:.3f} ms   "
-              f"max {figures['sip_to_odom_max_ms']:.3f} ms   (goal p99 <= 2 ms)")
+              f"max {figures['sip_to_odom_max_ms']:.3f} ms")
         print(f"  cmd_vel taken -> VEL sent  p50 {figures['cmd_vel_to_wire_p50_ms']:.3f} ms   "
               f"p99 {figures['cmd_vel_to_wire_p99_ms']:.3f} ms   "
-              f"max {figures['cmd_vel_to_wire_max_ms']:.3f} ms   (goal p99 <= 2 ms)")
+              f"max {figures['cmd_vel_to_wire_max_ms']:.3f} ms")
         print(f"  peer write -> VEL sent     p50 {figures['peer_write_to_wire_p50_ms']:.3f} ms   "
               f"p99 {figures['peer_write_to_wire_p99_ms']:.3f} ms   (with DDS over loopback)")
         print(f"  CPU  {figures['cpu_percent_of_one_core_per_robot']:.2f} % of one core per "
               f"robot")
-        print(f"  goal {'met' if met else 'NOT met'}")
+        print("\n".join(goal_lines(met)))
         if figures["links_lost"] or figures["command_timeouts"] or errors:
             print(f"  links lost {figures['links_lost']}, command timeouts "
                   f"{figures['command_timeouts']}, publish errors {errors}")
     return 0
+
+
+def goals(figures: dict[str, float]) -> list[Goal]:
+    """The issue's goal: p99 <= 2 ms from SIP to odom and from cmd_vel to the wire."""
+    return [Goal("SIP -> odom written p99", figures["sip_to_odom_p99_ms"], "<=", GOAL_P99_MS,
+                 "ms"),
+            Goal("cmd_vel taken -> VEL sent p99", figures["cmd_vel_to_wire_p99_ms"], "<=",
+                 GOAL_P99_MS, "ms")]
 
 
 if __name__ == "__main__":
