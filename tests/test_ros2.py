@@ -264,9 +264,10 @@ TF_STATIC = ros_qos(depth=1, transient_local=True)
 
 
 class Bench:
-    def __init__(self) -> None:
+    def __init__(self, domain: int = DOMAIN, wall_x_m: float = WALL_X_M) -> None:
+        self.domain = domain
         self.world = World([RobotSpec(name="r1", battery_v=13.0)],
-                           walls=[(WALL_X_M, -3.0, WALL_X_M, 3.0)])
+                           walls=[(wall_x_m, -3.0, wall_x_m, 3.0)])
         self.server = Server(self.world, tcp_base=0)
         self.port = self.server.endpoints[0].tcp[1]
         self.thread = threading.Thread(target=self.server.serve_forever, daemon=True)
@@ -276,14 +277,14 @@ class Bench:
         env.pop("ROS_DOMAIN_ID", None)
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "p3dx", "ros2", f"socket://127.0.0.1:{self.port}",
-             "--namespace", "r1", "--domain", str(DOMAIN), "--json"],
+             "--namespace", "r1", "--domain", str(domain), "--json"],
             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
         assert self.proc.stdout is not None
         line = self.proc.stdout.readline()
         if not line:
             raise RuntimeError(f"p3dx ros2 did not start: {self.proc.stderr.read()}")
         self.ready = json.loads(line)
-        self.dp = DomainParticipant(DOMAIN)
+        self.dp = DomainParticipant(domain)
         self._topics: dict[str, Topic] = {}
 
     def topic(self, name: str, data_type: type) -> Topic:
@@ -678,6 +679,36 @@ def test_terminating_the_bridge_stops_the_robot(bench: Bench) -> None:
     assert bench.fw.targets == (0.0, 0.0) and not bench.fw.motors_enabled
     counters = json.loads(out.strip().splitlines()[-1])
     assert counters["received"] > 0 and counters["sent"] > 0 and counters["publish_errors"] == 0
+
+
+def test_a_wall_shows_on_stall_and_the_front_bumpers(loopback: None) -> None:
+    """Driven into a wall (the emulator's physics: blocked, stall bits, the bumper segment it
+    touched), the robot says so on ``stall`` and ``front_bumpers``; not before."""
+    bench = Bench(domain=DOMAIN + 3, wall_x_m=0.5)
+    try:
+        stall_r = bench.reader("rt/r1/stall", Bool)
+        front_r = bench.reader("rt/r1/front_bumpers", UInt8)
+        rear_r = bench.reader("rt/r1/rear_bumpers", UInt8)
+        free = take_until(stall_r, 2, 5.0), take_until(front_r, 2, 1.0)
+        assert free[0] and not any(s.data for s in free[0])
+        assert free[1] and not any(b.data for b in free[1])
+        enable_motors(bench)
+        stalls: list[Bool] = []
+        fronts: list[UInt8] = []
+        with Publisher(bench, lambda k: Twist(Vector3(0.3)), 10.0):
+            end = time.monotonic() + 6.0
+            while time.monotonic() < end and not (any(s.data for s in stalls)
+                                                  and any(b.data for b in fronts)):
+                stalls += take_until(stall_r, 1, 0.1)
+                fronts += take_until(front_r, 1, 0.1)
+        assert bench.fw.stats.stall_steps > 0  # the emulator did block it
+        assert any(s.data for s in stalls), "no stall on /r1/stall"
+        assert any(b.data for b in fronts), "no bumper on /r1/front_bumpers"
+        # straight ahead: the middle one of the five front segments (bit 2)
+        assert {b.data for b in fronts} <= {0, 0b00100}, [b.data for b in fronts]
+        assert not any(b.data for b in take_until(rear_r, 3, 1.0))
+    finally:
+        bench.close()
 
 
 # ---------------------------------------------------------------------------------------------
