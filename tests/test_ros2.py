@@ -244,6 +244,27 @@ class ParticipantEntitiesInfo(IdlStruct,
     node_entities_info_seq: sequence[NodeEntitiesInfo] = field(default_factory=list)
 
 
+@dataclass
+class GidHumble(IdlStruct, typename="rmw_dds_common::msg::dds_::Gid_"):  # Humble and older
+    data: array[uint8, 24] = field(default_factory=lambda: [0] * 24)
+
+
+@dataclass
+class NodeEntitiesInfoHumble(IdlStruct,
+                             typename="rmw_dds_common::msg::dds_::NodeEntitiesInfo_"):
+    node_namespace: bounded_str[256] = ""
+    node_name: bounded_str[256] = ""
+    reader_gid_seq: sequence[GidHumble] = field(default_factory=list)
+    writer_gid_seq: sequence[GidHumble] = field(default_factory=list)
+
+
+@dataclass
+class ParticipantEntitiesInfoHumble(
+        IdlStruct, typename="rmw_dds_common::msg::dds_::ParticipantEntitiesInfo_"):
+    gid: GidHumble = field(default_factory=GidHumble)
+    node_entities_info_seq: sequence[NodeEntitiesInfoHumble] = field(default_factory=list)
+
+
 # ROS 2's QoS profiles (rmw_qos_profile_default, _sensor_data; tf2's static profile)
 def ros_qos(reliable: bool = True, depth: int = 10, transient_local: bool = False) -> Qos:
     return Qos(
@@ -813,7 +834,7 @@ def test_a_daemon_with_a_ros2_section_serves_its_robot_and_mission(
         "fleet": "rosd", "robot": "r1", "url": f"socket://127.0.0.1:{server.endpoints[0].tcp[1]}",
         "pose": {"x_m": pose[0], "y_m": pose[1], "yaw_deg": math.degrees(pose[2])},
         "zenoh": {"listen": [endpoint]},
-        "ros2": {"namespace": "lab/r1", "domain": DAEMON_DOMAIN}}))
+        "ros2": {"namespace": "lab/r1", "domain": DAEMON_DOMAIN, "ros_distro": "humble"}}))
     env = dict(os.environ, CYCLONEDDS_URI=LOOPBACK.as_uri())
     for name in ("ROS_DOMAIN_ID", "ROS_DISTRO"):
         env.pop(name, None)
@@ -871,7 +892,8 @@ def test_a_daemon_with_a_ros2_section_serves_its_robot_and_mission(
                                   ros_qos(depth=1, transient_local=True)), 1, 3.0)  # late joiner
         statics = take_until(reader("rt/tf_static", TFMessage,
                                     ros_qos(depth=10, transient_local=True)), 2, 3.0)
-        infos = take_until(reader("ros_discovery_info", ParticipantEntitiesInfo,
+        # ros_distro humble: the discovery info as Humble's rmw_dds_common lays it out
+        infos = take_until(reader("ros_discovery_info", ParticipantEntitiesInfoHumble,
                                   ros_qos(depth=1, transient_local=True)), 1, 3.0)
         take_until(odom_r, 1000, 0.05)
         last_odom = take_until(odom_r, 1, 1.0)[-1]
@@ -916,8 +938,13 @@ def test_a_daemon_with_a_ros2_section_serves_its_robot_and_mission(
                             ref_line.y - p.pose.position.y)) < 0.005
     frames = {(t.header.frame_id, t.child_frame_id) for m in statics for t in m.transforms}
     assert ("world", "lab/r1/odom") in frames and ("lab/r1/base_link", "lab/r1/sonar_0") in frames
-    nodes = {(n.node_namespace, n.node_name) for n in infos[-1].node_entities_info_seq}
-    assert ("/lab/r1", "p3dx") in nodes
+    info = infos[-1]
+    nodes = {(n.node_namespace, n.node_name): n for n in info.node_entities_info_seq}
+    assert set(nodes) == {("/lab/r1", "p3dx")}
+    # Humble's 24-byte GIDs: the 16-byte DDS GUID, then zeros
+    assert all(len(g.data) == 24 and not any(g.data[16:]) for g in
+               [info.gid, *nodes[("/lab/r1", "p3dx")].writer_gid_seq])
+    assert not nodes[("/lab/r1", "p3dx")].reader_gid_seq
     # its topics, and no reader at all: the daemon takes no command from ROS 2
     assert {"rt/lab/r1/odom", "rt/lab/r1/desired", "rt/mission/reference", "rt/tf",
             "rt/tf_static", "rt/lab/r1/sonar", "rt/lab/r1/battery_state"} <= pubs, pubs
