@@ -59,8 +59,9 @@ from p3dx.driver import (
     State,
 )
 from p3dx.params import RobotParams, load_params
+from p3dx.urls import UrlError, check_url
 
-__all__ = ["Robot", "open_port", "set_low_latency"]
+__all__ = ["Robot", "UrlError", "check_url", "open_port", "set_low_latency"]
 
 log = logging.getLogger("p3dx.driver")
 
@@ -68,6 +69,9 @@ log = logging.getLogger("p3dx.driver")
 # ports it cannot select on, and deadlines moved by commands from other threads).
 _MAX_WAIT_S = 0.1
 _REOPEN_BACKOFF_S = (0.1, 0.2, 0.5, 1.0, 2.0)
+# Link errors before the first connection after which `connect` gives up (another client
+# probably holds the robot); a robot that is there answers the first SYNC within milliseconds.
+_HANDSHAKE_LINK_ERRORS = 3
 
 
 def _is_tcp(url: str) -> bool:
@@ -94,7 +98,9 @@ def _open_error(url: str, exc: BaseException) -> str:
 
 
 def open_port(url: str, baud: int) -> serial.SerialBase:
-    """Open ``url`` raw 8N1, no flow control, non-blocking reads; raises ConnectError."""
+    """Open ``url`` raw 8N1, no flow control, non-blocking reads; raises UrlError for a URL
+    that cannot work, ConnectError when the port does not open."""
+    check_url(url)
     kwargs: dict[str, Any] = {"baudrate": baud, "timeout": 0, "write_timeout": 1.0}
     if _is_device(url):
         kwargs["exclusive"] = True
@@ -227,6 +233,7 @@ class Robot:
         #: monotonic time right after the last write to the port returned
         self.last_tx_time = 0.0
         self.callback_errors = 0
+        self._handshake_link_errors = 0
         #: listener calls that ran longer than ``slow_callback_s``
         self.slow_callbacks = 0
         #: states a lagging dispatcher did not hand to listeners (a newer one was waiting)
@@ -555,6 +562,21 @@ class Robot:
             self._io_error = None
         self._close_port(port)
         self._dispatch(events)
+        if exc is not None and not self.core.was_connected:
+            # Never connected yet, and the link keeps failing: a TCP robot server that takes
+            # one client at a time accepts and closes at once while another client holds the
+            # robot. Say so after a few tries rather than after the whole connect timeout.
+            self._handshake_link_errors += 1
+            if self._handshake_link_errors >= _HANDSHAKE_LINK_ERRORS:
+                seen = (f"the link failed {self._handshake_link_errors} times during the "
+                        f"handshake ({type(exc).__name__}: {exc})")
+                if _is_tcp(self.url):
+                    seen += (": another client may hold the robot (a robot server serves one "
+                             "client at a time); stop that client and try again")
+                with self._cond:
+                    self._failure = seen
+                    self._cond.notify_all()
+                return False
         if self.core.closed or (self.core.was_connected and not self.core.reconnect):
             if not self.core.closed:
                 with self._cond:
@@ -707,8 +729,9 @@ class Robot:
 
     def _log_event(self, ev: Event) -> None:
         text = _describe(ev)
-        level = logging.WARNING if isinstance(ev, Lost | CommandTimeout | ConnectFailed) \
-            else logging.INFO
+        # ConnectFailed is not a warning here: `connect` raises it as ConnectError, and the
+        # program says it once (a bare logging setup would print it a second time).
+        level = logging.WARNING if isinstance(ev, Lost | CommandTimeout) else logging.INFO
         log.log(level, "%s: %s", self.name, text)
         if self._log is None:
             return

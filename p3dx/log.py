@@ -40,6 +40,8 @@ from mcap.exceptions import McapError
 from mcap.reader import NonSeekingReader
 from mcap.writer import CompressionType, Writer
 
+from p3dx.errors import InputError
+
 __all__ = [
     "COMMAND",
     "EVENT",
@@ -166,7 +168,7 @@ def _schema_definition(name: str) -> dict[str, Any]:
     return _SCHEMAS.get(name, {"title": name, "type": "object"})
 
 
-class LogFormatError(ValueError):
+class LogFormatError(InputError):
     """A file that is not a readable p3dx MCAP log; the message names the file and the fault."""
 
 

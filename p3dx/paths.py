@@ -26,3 +26,28 @@ def read_yaml(path: str | Path, error: type[Exception], what: str) -> tuple[obje
     from p3dx.safe_yaml import load_file
 
     return load_file(path, error, what)
+
+
+def check_output(path: str | Path, option: str) -> None:
+    """Refuse an output path that cannot be written, before a run starts (so a run on real
+    robots does not fail at its end); InputError naming the option and the path."""
+    import os
+
+    from p3dx.errors import InputError
+
+    p = Path(path)
+    if p.is_dir():
+        raise InputError(f"{option} {path}: is a folder; expected a file to write")
+    parent = p.parent if str(p.parent) else Path(".")
+    if not parent.is_dir():
+        raise InputError(f"{option} {path}: the folder {parent} does not exist")
+    if p.exists() and not os.access(p, os.W_OK):
+        raise InputError(f"{option} {path}: cannot write this file (permission denied)")
+    if not p.exists() and not os.access(parent, os.W_OK | os.X_OK):
+        raise InputError(f"{option} {path}: cannot create a file in {parent} "
+                         f"(permission denied)")
+
+
+def bundled_missions() -> list[str]:
+    """Names of the bundled missions (``p3dx run NAME``)."""
+    return sorted(p.stem for p in fixture("missions").glob("*.yaml"))

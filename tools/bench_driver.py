@@ -31,7 +31,7 @@ import time
 from pathlib import Path
 
 from p3dx.tools.bench_goals import Goal, goal_lines, goals_json
-from p3dx.tools.cli import ToolError
+from p3dx.tools.cli import ToolError, ToolFailure
 
 ROBOTS = 3
 
@@ -62,7 +62,7 @@ def _start_emulator(prefix: str, stats: str, usb_ms: float | None) -> subprocess
             break
     proc.kill()
     err = proc.stderr.read() if proc.stderr else ""
-    raise ToolError(f"the emulator did not start: {err.strip() or 'no ready line'}")
+    raise ToolFailure(f"the emulator did not start: {err.strip() or 'no ready line'}")
 
 
 def _wire_figures(path: Path, cycles: int) -> dict[str, float]:
@@ -71,13 +71,13 @@ def _wire_figures(path: Path, cycles: int) -> dict[str, float]:
     try:
         data = json.loads(path.read_text(encoding="utf-8"))
     except (OSError, ValueError) as exc:
-        raise ToolError(f"the emulator wrote no loop stats ({exc})") from None
+        raise ToolFailure(f"the emulator wrote no loop stats ({exc})") from None
     lat, floor = [], []
     for r in data["robots"]:
         lat += r["latency_s"][-cycles - 3:-3]
         floor += r["floor_s"][-cycles - 3:-3]
     if not lat:
-        raise ToolError("the emulator saw no answered SIP")
+        raise ToolFailure("the emulator saw no answered SIP")
     return {"wire_p50_ms": round(1000 * statistics.median(lat), 2),
             "wire_p99_ms": round(1000 * _percentile(lat, 99), 2),
             "wire_floor_ms": round(1000 * statistics.median(floor), 2),
@@ -131,7 +131,7 @@ def run(args: argparse.Namespace) -> int:
             cpu0, wall0 = _cpu_s(), time.monotonic()
             measuring.set()
             if not done.wait(timeout=cycles * 0.1 * 2 + 10.0):
-                raise ToolError(f"only {sum(len(x) for x in latencies)} cycles measured")
+                raise ToolFailure(f"only {sum(len(x) for x in latencies)} cycles measured")
             cpu1, wall1 = _cpu_s(), time.monotonic()
             counters = [r.counters() for r in robots]
             bauds = [r.baud for r in robots]

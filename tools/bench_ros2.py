@@ -28,7 +28,7 @@ import time
 from pathlib import Path
 
 from p3dx.tools.bench_goals import Goal, goal_lines, goals_json
-from p3dx.tools.cli import ToolError
+from p3dx.tools.cli import ToolFailure
 from p3dx.tools.extras import require
 
 ROBOTS = 3
@@ -66,7 +66,7 @@ def _start_emulator(prefix: str) -> subprocess.Popen[str]:
             return proc
     proc.kill()
     err = proc.stderr.read() if proc.stderr else ""
-    raise ToolError(f"the emulator did not start: {err.strip() or 'no ready line'}")
+    raise ToolFailure(f"the emulator did not start: {err.strip() or 'no ready line'}")
 
 
 def _stop(proc: subprocess.Popen[str]) -> None:
@@ -157,12 +157,12 @@ def run(args: argparse.Namespace) -> int:
                     stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=_env())
                 assert peer.stdout is not None
                 if peer.stdout.readline().strip() != "ready":
-                    raise ToolError(f"the peer did not start: {peer.stderr.read().strip()}")
+                    raise ToolFailure(f"the peer did not start: {peer.stderr.read().strip()}")
                 time.sleep(1.0)  # discovery done, commands flowing
                 cpu0, wall0 = _cpu_s(), time.monotonic()
                 measuring.set()
                 if not done.wait(timeout=window):
-                    raise ToolError(f"only {len(odom_lat)} odom and {len(cmd_lat)} cmd_vel "
+                    raise ToolFailure(f"only {len(odom_lat)} odom and {len(cmd_lat)} cmd_vel "
                                     f"samples measured")
                 measuring.clear()
                 cpu1, wall1 = _cpu_s(), time.monotonic()

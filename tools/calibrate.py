@@ -35,7 +35,7 @@ from typing import Any
 
 import numpy as np
 
-from p3dx.tools.cli import ToolError
+from p3dx.tools.cli import ToolError, ToolFailure
 
 DEFAULT_NOISE = 0.005
 
@@ -144,7 +144,7 @@ class LockstepLink:
         while not done():
             t = min(self.world.next_deadline(), self.driver.next_deadline(), fw.next_deadline())
             if t > end:
-                raise ToolError(f"lock-step: nothing happened for {limit_s} s of virtual time")
+                raise ToolFailure(f"lock-step: nothing happened for {limit_s} s of virtual time")
             self.now = max(self.now, t)
             for data in self.world.advance(self.now):
                 self._to_driver(data)
@@ -157,7 +157,7 @@ class LockstepLink:
         self.driver.start(self.now)
         self._run_until(lambda: self.driver.connected or self.driver.failure is not None, 30.0)
         if not self.driver.connected:
-            raise ToolError(f"emulated robot: could not connect ({self.driver.failure})")
+            raise ToolFailure(f"emulated robot: could not connect ({self.driver.failure})")
         self._run_until(lambda: self.driver.state is not None, 2.0)
 
     def _command(self, method: str, *args: Any, **kwargs: Any) -> None:
@@ -197,7 +197,7 @@ class LockstepLink:
         self.driver.close(self.now)
         try:
             self._run_until(lambda: self.driver.closed, 5.0)
-        except ToolError:
+        except ToolFailure:
             pass
 
 
@@ -273,7 +273,7 @@ def prepare(link: Any) -> None:
         if st.motors_enabled:
             break
     else:
-        raise ToolError("the motors did not come on (ENABLE 1 ignored; is the robot's motor "
+        raise ToolFailure("the motors did not come on (ENABLE 1 ignored; is the robot's motor "
                         "switch or e-stop on?)")
     link.reset_odometry()
 
@@ -286,7 +286,7 @@ def finish(link: Any) -> None:
         try:
             if not link.wait_state().motors_enabled:
                 return
-        except (TimeoutError, ToolError):
+        except (TimeoutError, ToolFailure):
             return
 
 
@@ -371,7 +371,7 @@ def run_excitation(link: Any, area_text: str, *, quick: bool, progress: bool,
     try:
         first, last = drive(link, runner)
     except SafetyError as exc:
-        raise ToolError(f"stopped: {exc}") from None
+        raise ToolFailure(f"stopped: {exc}") from None
     return (last - first) * dt, plan
 
 
@@ -475,7 +475,7 @@ def run_robot(args: argparse.Namespace) -> dict[str, Any]:
             robot = Robot.connect(args.url, params=_load_params(args.params), log=log, name=name,
                                   timeout=args.timeout)
         except ConnectError as exc:
-            raise ToolError(str(exc)) from None
+            raise ToolFailure(str(exc)) from None
         link = RobotLink(robot)
         on_marker = _marker_logger(log, RecordingBuilder(name), name, link.wall_time)
         try:

@@ -17,7 +17,8 @@ from typing import Any
 
 from p3dx.control.feasibility import Feasibility, RobotLimits, check_mission
 from p3dx.control.mission import Mission, MissionError, control_every
-from p3dx.tools.cli import ToolError
+from p3dx.tools.cli import ToolError, ToolFailure
+from p3dx.urls import UrlError, check_url
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -44,6 +45,10 @@ def robot_limits(mission: Mission, params: Any, given: list[str]) -> list[RobotL
         if name not in names:
             raise ToolError(f"--robot {item!r}: no robot {name!r} in the mission "
                             f"(robots: {', '.join(names)})")
+        try:
+            check_url(url)
+        except UrlError as exc:
+            raise ToolError(f"--robot {name}: {exc}") from None
         urls[name] = url
     out = []
     for name in names:
@@ -56,7 +61,7 @@ def robot_limits(mission: Mission, params: Any, given: list[str]) -> list[RobotL
             with Robot.connect(urls[name], params=params) as robot:
                 out.append(RobotLimits.of(mission, robot.params, robot.limits))
         except (OSError, TimeoutError, RuntimeError) as exc:
-            raise ToolError(f"--robot {name}={urls[name]}: cannot read its limits ({exc})") \
+            raise ToolFailure(f"--robot {name}={urls[name]}: cannot read its limits ({exc})") \
                 from None
     return out
 

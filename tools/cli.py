@@ -15,6 +15,16 @@ import sys
 from p3dx import __version__
 from p3dx.errors import EXIT_FAILURE, EXIT_INPUT, InputError
 
+#: output-path options of each command: checked before the command starts (a run on real
+#: robots must not fail at its end because it cannot write its plot)
+OUTPUT_OPTIONS: dict[str, tuple[str, ...]] = {
+    "run": ("log", "plot"),
+    "calibrate": ("out", "plot"),  # and --log when it records a run (_outputs)
+    "daemon": ("log",),
+    "plot": ("out",),
+    "emulate": ("loop_stats",),
+}
+
 # name -> (module in p3dx.tools, one-line help)
 SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "run": ("run", "run a formation mission (emulated robots by default)"),
@@ -33,7 +43,13 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
 
 
 class ToolError(Exception):
-    """An error to show the user as one line, without a traceback."""
+    """Bad input or usage (an option, a file, a URL), shown as one line without a traceback:
+    exit status 2 (p3dx.errors)."""
+
+
+class ToolFailure(Exception):
+    """A failure while running (a robot that does not connect or answer, a fleet with no
+    mission, a benchmark's peer that did not start), shown as one line: exit status 1."""
 
 
 def _available() -> dict[str, tuple[str, str]]:
@@ -59,6 +75,27 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _outputs(args: argparse.Namespace) -> tuple[str, ...]:
+    options = OUTPUT_OPTIONS.get(args.command, ())
+    if args.command == "calibrate" and (args.url or args.emulated):
+        options += ("log",)  # it records the run there (alone, --log is the log to fit)
+    return options
+
+
+def _check_inputs(args: argparse.Namespace) -> None:
+    """What can be refused before a command starts: its robot URL and its output paths."""
+    from p3dx.paths import check_output
+    from p3dx.urls import check_url
+
+    url = getattr(args, "url", None)
+    if isinstance(url, str):
+        check_url(url)
+    for option in _outputs(args):
+        value = getattr(args, option, None)
+        if value:
+            check_output(value, "--" + option.replace("_", "-"))
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -66,6 +103,7 @@ def main(argv: list[str] | None = None) -> int:
         parser.print_help()
         return 2
     try:
+        _check_inputs(args)
         return int(args._run(args) or 0)
     except KeyboardInterrupt:
         return 130
@@ -75,7 +113,7 @@ def main(argv: list[str] | None = None) -> int:
         # Bad input (a file, an option, a URL): the user's to fix (p3dx.errors).
         print(f"p3dx {args.command}: {exc}", file=sys.stderr)
         return EXIT_INPUT
-    except (OSError, ValueError) as exc:
+    except (ToolFailure, OSError, ValueError) as exc:
         # A failure while running (a port that fails, a robot that does not answer): one
         # line, no traceback.
         print(f"p3dx {args.command}: {exc}", file=sys.stderr)

@@ -27,7 +27,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from p3dx.tools.cli import ToolError
+from p3dx.tools.cli import ToolError, ToolFailure
 
 log = logging.getLogger("p3dx.daemon")
 
@@ -137,7 +137,7 @@ class Daemon:
             robot = Robot.connect(cfg.url, params=cfg.params, log=self.writer,
                                   name=self.name, initial_pose=cfg.pose or (0.0, 0.0, 0.0))
         except ConnectError as exc:
-            raise ToolError(str(exc)) from None
+            raise ToolFailure(str(exc)) from None
         self.robot = robot
         try:
             bus = FL.Bus(cfg.fleet, cfg.bus)

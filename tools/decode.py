@@ -28,6 +28,19 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="robot parameters for the SI values (p3dx-sh: 1 mm units; p3dx: 0.485)")
 
 
+_MCAP_MAGIC = b"\x89MCAP0\r\n"
+
+
+def _mcap_truncated(path: Path) -> bool:
+    """A closed MCAP file ends with the magic bytes after its footer; a cut one does not."""
+    size = path.stat().st_size
+    if size < 2 * len(_MCAP_MAGIC):
+        return True
+    with path.open("rb") as f:
+        f.seek(size - len(_MCAP_MAGIC))
+        return f.read() != _MCAP_MAGIC
+
+
 def parse_hex(text: str, name: str) -> bytes:
     cleaned = _HEX_CLEAN.sub("", text)
     try:
@@ -131,8 +144,14 @@ def _input_chunks(args: argparse.Namespace) -> Iterator[Chunk]:
     if name != "-" and name.endswith(".mcap"):
         from p3dx.log import read_raw
 
+        if not Path(name).is_file():
+            raise ToolError(f"{name}: no such file")
         for rec in read_raw(name):
             yield (rec.robot, "robot" if rec.direction == "rx" else "client", rec.t, rec.data)
+        if _mcap_truncated(Path(name)):
+            print(f"{name}: truncated MCAP (it does not end with the MCAP footer: its writer was "
+                  f"killed or is still writing); decoded every complete chunk, up to the cut",
+                  file=sys.stderr)
         return
     if name == "-":
         data = sys.stdin.buffer.read()

@@ -31,7 +31,7 @@ from typing import Any
 
 import yaml
 
-from p3dx.tools.cli import ToolError
+from p3dx.tools.cli import ToolError, ToolFailure
 
 _END_MODES = ("done", "stopped", "estop", "idle", "lost", "motors-off", "stalled")
 #: where a fleet config is looked for when --config is not given
@@ -518,10 +518,10 @@ def _running_mission(w: Watcher, timeout: float) -> tuple[str, list[Any]]:
         if states:
             ids = {s.mission for s in states}
             if len(ids) > 1:
-                raise ToolError(f"robots run different missions: {', '.join(sorted(ids))}")
+                raise ToolFailure(f"robots run different missions: {', '.join(sorted(ids))}")
             return ids.pop(), states
         time.sleep(0.05)
-    raise ToolError("no robot is running a mission")
+    raise ToolFailure("no robot is running a mission")
 
 
 def _formation(args: argparse.Namespace, w: Watcher, sender: str) -> int:
@@ -585,7 +585,7 @@ def _start(args: argparse.Namespace) -> int:
     try:
         missing = w.wait_for(set(names), args.timeout)
         if missing and not args.force:
-            raise ToolError(f"robot(s) {', '.join(sorted(missing))} of the mission are not "
+            raise ToolFailure(f"robot(s) {', '.join(sorted(missing))} of the mission are not "
                             f"seen on fleet {fleet} (daemons running? endpoints right?); "
                             "--force starts anyway")
         start_t = time.time() + args.delay

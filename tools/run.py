@@ -28,7 +28,8 @@ import numpy as np
 
 from p3dx.control.mission import Mission, MissionError, load_mission, mission_metrics
 from p3dx.paths import fixture
-from p3dx.tools.cli import ToolError
+from p3dx.tools.cli import ToolError, ToolFailure
+from p3dx.urls import UrlError, check_url
 
 DEFAULT_MISSION = "sim-circle.yaml"
 
@@ -41,6 +42,8 @@ ROBUST_THETA = ((1.2, 0.8, 1.2, 0.8, 1.2, 0.8), (0.8, 1.2, 0.8, 1.2, 0.8, 1.2),
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("mission", nargs="?",
                    help=f"mission YAML (default: the paper's circle, {DEFAULT_MISSION})")
+    p.add_argument("--list", action="store_true",
+                   help="list the bundled missions (run one by its name) and exit")
     p.add_argument("--robot", action="append", default=[], metavar="NAME=URL",
                    help="drive a real robot for mission robot NAME (repeat; all or none)")
     p.add_argument("--realtime", action="store_true",
@@ -83,6 +86,8 @@ def resolve_mission(args: argparse.Namespace) -> Mission:
                       else args.mission + ".yaml")
         if alt.exists():
             path = alt
+        else:
+            raise ToolError(_no_such_mission(args.mission))
     try:
         mission = load_mission(path)
     except MissionError as exc:
@@ -98,6 +103,31 @@ def resolve_mission(args: argparse.Namespace) -> Mission:
             raise ToolError(f"--duration: expected seconds > 0, got {args.duration}")
         mission = dataclasses.replace(mission, duration_s=min(args.duration, mission.duration_s))
     return mission
+
+
+def _no_such_mission(given: str) -> str:
+    import difflib
+
+    from p3dx.paths import bundled_missions
+
+    names = bundled_missions()
+    stem = Path(given).name.removesuffix(".yaml")
+    close = difflib.get_close_matches(stem, names, n=3, cutoff=0.5)
+    hint = f"; did you mean {' or '.join(close)}?" if close else ""
+    return (f"{given}: no such mission file, and no bundled mission of that name{hint} "
+            f"(p3dx run --list shows the bundled missions)")
+
+
+def list_missions(out: Any) -> None:
+    """The bundled missions, one per line: name and description."""
+    from p3dx.paths import bundled_missions
+
+    for name in bundled_missions():
+        try:
+            description = load_mission(fixture("missions", f"{name}.yaml")).description
+        except MissionError as exc:  # a broken bundled file must not hide the others
+            description = f"(cannot read: {exc})"
+        print(f"{name:<18}{description}", file=out)
 
 
 def robust_faults(mission: Mission) -> list[Any]:
@@ -152,6 +182,11 @@ def parse_robot_urls(mission: Mission, given: list[str]) -> list[str]:
     if missing:
         raise ToolError(f"no URL for robot(s) {', '.join(missing)}: give --robot NAME=URL for "
                         "every robot of the mission (or none, for emulated robots)")
+    for name in names:  # every URL, before the first robot is opened
+        try:
+            check_url(urls[name])
+        except UrlError as exc:
+            raise ToolError(f"--robot {name}: {exc}") from None
     return [urls[n] for n in names]
 
 
@@ -339,8 +374,8 @@ def execute(mission: Mission, args: argparse.Namespace, progress: bool) -> tuple
         run.info["wall_s"] = time.monotonic() - start
         run.info["misses"] = getattr(fleet, "misses", 0)
         return run, kind
-    except R.FleetError as exc:
-        raise ToolError(str(exc)) from None
+    except R.FleetError as exc:  # a robot lost or not connected: a failure while running
+        raise ToolFailure(str(exc)) from None
     finally:
         if bridge is not None:
             bridge.close()
@@ -359,6 +394,22 @@ def _fmt(value: Any, digits: int = 1) -> str:
     if value is None:
         return "-"
     return f"{value:.{digits}f}"
+
+
+def _versus_paper(paper: float, ss: float | None) -> str:
+    """How our error compares with the paper's, in words that hold for every ratio."""
+    if ss is None or not math.isfinite(ss):
+        return ""
+    if ss <= 0:
+        return ", below what the log resolves"
+    ratio = paper / ss
+    if ratio >= 2:
+        return f", {ratio:.0f} times smaller"
+    if ratio > 1:
+        return f", {100 * (1 - ss / paper):.0f} % smaller"
+    if ratio == 1:
+        return ", the same as the paper's"
+    return f", {ss / paper:.1f} times the paper's: not better"
 
 
 def print_table(mission: Mission, metrics: dict[str, Any], kind: str, info: dict[str, Any],
@@ -385,7 +436,7 @@ def print_table(mission: Mission, metrics: dict[str, Any], kind: str, info: dict
     paper = mission.paper_error_mm
     if paper is not None:
         ss = metrics["ss_max_mm"]
-        ratio = f", {paper / ss:.0f} times smaller" if ss else ""
+        ratio = _versus_paper(paper, ss)
         print(f"  paper: largest |ex|, |ey| after convergence < {paper:g} mm; "
               f"here {_fmt(ss)} mm{ratio}", file=out)
     delay = info.get("loop_latency_s")
@@ -399,6 +450,9 @@ def print_table(mission: Mission, metrics: dict[str, Any], kind: str, info: dict
 
 
 def run(args: argparse.Namespace) -> int:
+    if getattr(args, "list", False):
+        list_missions(sys.stdout)
+        return 0
     mission = resolve_mission(args)
     if not getattr(args, "force", False):
         from p3dx.tools.check import feasibility

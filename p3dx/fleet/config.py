@@ -15,6 +15,7 @@ from p3dx.errors import InputError
 from p3dx.fleet.messages import NAME_RE
 from p3dx.fleet.security import SecurityConfig, SecurityError, check_exposure, parse_security
 from p3dx.fleet.security import zenoh_security as _zenoh_security
+from p3dx.urls import UrlError, check_url
 
 # ---------------------------------------------------------------------------------------------
 # Configuration
@@ -177,6 +178,10 @@ def parse_daemon_config(data: Any, source: str = "<config>",
     if not isinstance(url, str) or not url:
         raise _fail(source, "url", f"expected the robot's URL (a device path, "
                                    f"socket://host:port …), got {url!r}")
+    try:
+        check_url(url)
+    except UrlError as exc:
+        raise _fail(source, "url", str(exc)) from None
     base = base_dir or Path(".")
 
     def path(key: str) -> str | None:

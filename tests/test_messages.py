@@ -1,0 +1,305 @@
+"""What a user sees when something is wrong (issue 12, "Messages and exit codes").
+
+One rule for every command (p3dx.errors): exit status 2 for bad input or usage (a file, an
+option, a URL), 1 for a failure while running; one line on stderr naming what is wrong.
+"""
+
+from __future__ import annotations
+
+import logging
+import socket
+import threading
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from p3dx.control.mission import MissionError, load_mission
+from p3dx.driver import ConnectError, Robot
+from p3dx.emulator import RobotSpec, Server, World
+from p3dx.log import LogWriter
+from p3dx.paths import fixture
+from p3dx.tools import cli
+from p3dx.tools.run import _versus_paper
+from p3dx.urls import UrlError, check_url
+
+MISSION = fixture("missions", "sim-circle.yaml").read_text()
+
+
+def _rc_err(capsys: pytest.CaptureFixture[str], argv: list[str]) -> tuple[int, str]:
+    rc = cli.main(argv)
+    err = capsys.readouterr().err
+    assert "Traceback" not in err
+    return rc, err
+
+
+# ---- missions
+
+
+@pytest.mark.parametrize(("field", "typo"), [("radius_m", "raduis_m"),
+                                             ("duration_s", "durations_s")])
+def test_a_misspelt_required_key_is_named_with_the_key_it_should_be(
+        tmp_path: Path, field: str, typo: str) -> None:
+    p = tmp_path / "m.yaml"
+    p.write_text(MISSION.replace(f"{field}:", f"{typo}:", 1))
+    with pytest.raises(MissionError) as info:
+        load_mission(p)
+    text = str(info.value)
+    assert f"{field}: required field is missing" in text
+    assert f"unknown field '{typo}'" in text and f"misspelling of '{field}'" in text
+
+
+def test_a_misspelt_bundled_mission_suggests_names_and_the_list(
+        capsys: pytest.CaptureFixture[str]) -> None:
+    rc, err = _rc_err(capsys, ["run", "sim-circel"])
+    assert rc == 2
+    assert "sim-circel: no such mission file" in err and "did you mean sim-circle" in err
+    assert "p3dx run --list" in err
+    assert cli.main(["run", "--list"]) == 0
+    listed = capsys.readouterr().out.split("\n")
+    assert [line.split()[0] for line in listed if line] == sorted(
+        p.stem for p in fixture("missions").glob("*.yaml"))
+
+
+def test_a_binary_mission_file_is_named(tmp_path: Path,
+                                        capsys: pytest.CaptureFixture[str]) -> None:
+    p = tmp_path / "photo.yaml"
+    p.write_bytes(b"\xda\xff\xd8\x00JFIF")
+    rc, err = _rc_err(capsys, ["run", str(p)])
+    assert rc == 2 and str(p) in err and "binary" in err
+
+
+# ---- URLs
+
+
+@pytest.mark.parametrize(("url", "message"), [
+    ("socket://127.0.0.1", "expected socket://HOST:PORT"),
+    ("socket://127.0.0.1:99999", "port '99999': expected a number from 1 to 65535"),
+    ("socket://127.0.0.1:http", "port 'http'"),
+    ("socket://:8101", "expected socket://HOST:PORT"),
+    ("tcp://127.0.0.1:8101", "unknown URL scheme 'tcp'"),
+])
+def test_bad_urls_are_refused_before_pyserial(url: str, message: str,
+                                              capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(UrlError, match=message):
+        check_url(url)
+    rc, err = _rc_err(capsys, ["info", url])
+    assert rc == 2 and message in err and err.startswith(f"p3dx info: {url}: ")
+    assert "NoneType" not in err and "debug|info" not in err
+
+
+def test_good_urls_pass() -> None:
+    for url in ("/dev/ttyUSB0", "socket://10.0.0.5:8101", "socket://localhost:1",
+                "rfc2217://host:2217", "loop://", "hwgrep://0403:6001"):
+        check_url(url)
+
+
+_HOST = st.from_regex(r"[a-z0-9][a-z0-9.-]{0,20}", fullmatch=True)
+
+
+@given(host=_HOST, port=st.integers(1, 65535))
+def test_every_host_and_port_in_range_is_a_url(host: str, port: int) -> None:
+    check_url(f"socket://{host}:{port}")
+    check_url(f"rfc2217://{host}:{port}")
+
+
+@given(host=_HOST, port=st.one_of(st.integers(max_value=0), st.integers(min_value=65536)))
+def test_a_port_out_of_range_is_refused_by_number(host: str, port: int) -> None:
+    with pytest.raises(UrlError, match=f"port '{port}'"):
+        check_url(f"socket://{host}:{port}")
+
+
+@given(st.text(max_size=40))
+def test_any_text_is_either_a_url_or_refused_in_words(text: str) -> None:
+    try:
+        check_url(text)
+    except UrlError as exc:  # nothing else escapes, and the message says what was expected
+        assert "expected" in str(exc)
+
+
+@pytest.mark.parametrize("argv", [
+    ["run", "sim-circle", "--robot", "r1=socket://127.0.0.1:8101",
+     "--robot", "r2=socket://127.0.0.1", "--robot", "r3=socket://127.0.0.1:8103", "--yes"],
+    ["check", "sim-circle", "--robot", "r2=socket://127.0.0.1"],
+])
+def test_robot_urls_are_checked_before_any_robot_is_opened(
+        argv: list[str], capsys: pytest.CaptureFixture[str]) -> None:
+    rc, err = _rc_err(capsys, argv)
+    assert rc == 2
+    assert err == (f"p3dx {argv[0]}: --robot r2: socket://127.0.0.1: expected "
+                   "socket://HOST:PORT (e.g. socket://127.0.0.1:8101)\n")
+
+
+def test_a_daemon_config_url_is_checked_when_the_config_is_read(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    cfg = tmp_path / "r1.yaml"
+    cfg.write_text(fixture("fleet", "r1.yaml").read_text().replace(
+        "url: socket://127.0.0.1:8101", "url: socket://127.0.0.1:99999"))
+    rc, err = _rc_err(capsys, ["daemon", str(cfg)])
+    assert rc == 2
+    assert f"{cfg}: url: socket://127.0.0.1:99999: port '99999'" in err
+
+
+# ---- connecting
+
+
+@pytest.fixture
+def silent_port() -> Iterator[int]:
+    """A TCP listener that accepts and never answers."""
+    srv = socket.socket()
+    srv.bind(("127.0.0.1", 0))
+    srv.listen(4)
+    held: list[socket.socket] = []
+    stop = threading.Event()
+
+    def accept() -> None:
+        srv.settimeout(0.1)
+        while not stop.is_set():
+            try:
+                held.append(srv.accept()[0])
+            except OSError:
+                pass
+
+    th = threading.Thread(target=accept, daemon=True)
+    th.start()
+    yield srv.getsockname()[1]
+    stop.set()
+    th.join(1.0)
+    for c in held:
+        c.close()
+    srv.close()
+
+
+def test_the_sync0_failure_is_said_once(silent_port: int, caplog: pytest.LogCaptureFixture,
+                                        capfd: pytest.CaptureFixture[str]) -> None:
+    with caplog.at_level(logging.DEBUG, logger="p3dx.driver"), \
+            pytest.raises(ConnectError, match="no reply from the robot to SYNC0") as info:
+        Robot.connect(f"socket://127.0.0.1:{silent_port}", timeout=5.0, sync_timeout_s=0.05)
+    assert str(info.value).count("SYNC0") == 1
+    # the exception says it; the log has it below warning level, so that a program with a
+    # bare logging setup does not print it a second time
+    assert not [r for r in caplog.records if r.levelno >= logging.WARNING and
+                "SYNC0" in r.getMessage()]
+    assert "SYNC0" not in capfd.readouterr().err
+
+
+def test_a_robot_held_by_another_client_is_said_at_once(tmp_path: Path) -> None:
+    world = World([RobotSpec()])
+    with Server(world, tcp_base=0) as server:
+        th = threading.Thread(target=server.serve_forever, daemon=True)
+        th.start()
+        url = f"socket://127.0.0.1:{server.endpoints[0].tcp[1]}"  # type: ignore[index]
+        try:
+            with Robot.connect(url, timeout=5.0) as first:
+                assert first.connected
+                t = time.monotonic()
+                with pytest.raises(ConnectError, match="another client may hold the robot"):
+                    Robot.connect(url, timeout=12.0)
+                assert time.monotonic() - t < 3.0
+                assert first.connected  # and the first client was not disturbed
+        finally:
+            server.stop()
+            th.join(2.0)
+
+
+# ---- output paths, checked before anything starts
+
+
+@pytest.mark.parametrize(("argv", "message"), [
+    (["run", "--plot", "{tmp}/no/such/dir/run.png"], "--plot {tmp}/no/such/dir/run.png: the "
+                                                     "folder {tmp}/no/such/dir does not exist"),
+    (["run", "--log", "{tmp}"], "--log {tmp}: is a folder"),
+    (["calibrate", "--emulated", "--out", "{tmp}/nope/robot.yaml"], "--out {tmp}/nope/robot."),
+    (["plot", "{tmp}/x.mcap", "--out", "{tmp}/nope/x.png"], "--out {tmp}/nope/x.png"),
+    (["calibrate", "--emulated", "--log", "{tmp}/nope/cal.mcap"], "--log {tmp}/nope/cal.mcap"),
+    (["emulate", "--loop-stats", "{tmp}/nope/loop.json"], "--loop-stats {tmp}/nope/loop.json"),
+])
+def test_output_paths_are_checked_before_starting(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str], argv: list[str],
+        message: str) -> None:
+    t = time.monotonic()
+    rc, err = _rc_err(capsys, [a.format(tmp=tmp_path) for a in argv])
+    assert rc == 2 and message.format(tmp=tmp_path) in err, err
+    assert time.monotonic() - t < 1.0  # refused at once, nothing ran
+
+
+# ---- one exit-code rule
+
+
+def test_exit_codes_follow_one_rule(tmp_path: Path, capsys: pytest.CaptureFixture[str],
+                                    silent_port: int) -> None:
+    junk = tmp_path / "junk.mcap"
+    junk.write_bytes(b"not an mcap file at all")
+    refused = socket.socket()
+    refused.bind(("127.0.0.1", 0))
+    closed_port = refused.getsockname()[1]
+    refused.close()  # nothing listens there now
+    bad_input = [
+        ["run", str(tmp_path / "missing.yaml")],
+        ["run", "--params", str(tmp_path / "missing.yaml")],
+        ["run", "--duration", "-1"],
+        ["decode", str(junk)],
+        ["decode", str(tmp_path / "missing.mcap")],
+        ["calibrate", "--log", str(junk)],
+        ["daemon", str(tmp_path / "missing.yaml")],
+        ["emulate", "--world", str(tmp_path / "missing.yaml")],
+        ["info", "socket://127.0.0.1"],
+        ["fleet", "start", str(tmp_path / "missing.yaml")],
+        ["plot", str(junk)],
+        ["check", str(tmp_path / "missing.yaml")],
+        ["teleop", "tcp://127.0.0.1:8101"],
+    ]
+    for argv in bad_input:
+        rc, err = _rc_err(capsys, argv)
+        assert rc == 2, (argv, rc, err)
+        assert err.count("\n") == 1 and err.startswith(f"p3dx {argv[0]}: "), (argv, err)
+    # a robot that is not there is a failure while running, whichever command meets it
+    gone = f"socket://127.0.0.1:{closed_port}"
+    failures = [
+        ["info", gone, "--timeout", "2"],
+        ["calibrate", gone, "--timeout", "2", "--log", str(tmp_path / "cal.mcap")],
+        ["check", "sim-circle", "--robot", f"r1={gone}"],
+        ["run", "sim-circle", "--yes", "--duration", "1", "--robot", f"r1={gone}",
+         "--robot", f"r2={gone}", "--robot", f"r3={gone}"],
+    ]
+    for argv in failures:
+        rc, err = _rc_err(capsys, argv)
+        assert rc == 1, (argv, rc, err)
+        assert err.splitlines()[-1].startswith(f"p3dx {argv[0]}: "), (argv, err)
+        assert "connection refused" in err, (argv, err)
+
+
+# ---- decode
+
+
+def test_decode_says_an_mcap_is_truncated(tmp_path: Path,
+                                          capsys: pytest.CaptureFixture[str]) -> None:
+    path = tmp_path / "run.mcap"
+    with LogWriter(path, chunk_interval_s=1e-6) as w:
+        for i in range(50):
+            w.raw("r1", "rx", float(i), b"\xfa\xfb\x03\x32\x00\x32")
+    whole = path.read_bytes()
+    assert cli.main(["decode", str(path)]) == 0
+    assert "truncated" not in capsys.readouterr().err
+    path.write_bytes(whole[: len(whole) * 2 // 3])
+    assert cli.main(["decode", str(path)]) == 0
+    out = capsys.readouterr()
+    assert "run.mcap: truncated MCAP" in out.err
+    assert out.out.count("\n") > 0  # what was complete is still decoded
+
+
+# ---- the comparison with the paper
+
+
+@pytest.mark.parametrize(("ss", "words"), [
+    (10.0, ", 7 times smaller"), (40.0, ", 43 % smaller"), (70.0, ", the same as the paper's"),
+    (140.0, ", 2.0 times the paper's: not better"), (700.0, ", 10.0 times the paper's"),
+    (None, ""),
+])
+def test_the_paper_comparison_reads_right_for_every_ratio(ss: float | None, words: str) -> None:
+    text = _versus_paper(70.0, ss)
+    assert text.startswith(words)
+    assert "0 times smaller" not in text and "1 times smaller" not in text
