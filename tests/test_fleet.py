@@ -52,7 +52,8 @@ def states(draw: st.DrawFn) -> FL.StateMsg:
         mission=draw(st.none() | ids), k=draw(st.none() | st.integers(-(2**31), 2**31)),
         t_s=draw(st.none() | _bounded(1e6)), err_m=draw(st.none() | st.floats(0, 1e3)),
         rejected=draw(st.integers(0, 10**9)), error=draw(st.none() | texts),
-        battery_v=draw(st.none() | st.floats(0, 100)))
+        battery_v=draw(st.none() | st.floats(0, 100)),
+        robots=draw(st.none() | st.lists(names, max_size=FL.MAX_MISSION_ROBOTS).map(tuple)))
 
 
 shapes = st.dictionaries(names, st.dictionaries(names, st.floats(-1e3, 1e3)), max_size=3)
@@ -127,6 +128,9 @@ def test_bytes_that_are_not_messages_are_rejected(payload: bytes, reason: str) -
     ({"error": "x" * (FL.MAX_TEXT + 1)}, "range"),
     ({"t_sip": NOW + 5.0}, "range"),
     ({"extra": 1}, "schema"),
+    ({"robots": "r1"}, "schema"),
+    ({"robots": ["r1", "r 2"]}, "schema"),
+    ({"robots": ["r1"] * (FL.MAX_MISSION_ROBOTS + 1)}, "range"),
 ])
 def test_states_out_of_schema_or_range_are_rejected(changes: dict[str, object],
                                                      reason: str) -> None:
@@ -752,7 +756,10 @@ def test_three_daemons_fly_a_formation_and_stop_safely(tmp_path: Path) -> None:
                         "--in", "0.3", "--blend", "0.5")
         assert changed.returncode == 0, changed.stdout + changed.stderr
         t_change = float(changed.stdout.split("mission time ")[1].split(" s")[0])
-        time.sleep(max(0.0, start_b + 3.5 - time.time()))
+        # The kill after the blend (the CLI may start slowly under load), while B still runs.
+        t_kill_s = max(3.5, t_change + 1.2)
+        assert t_kill_s < 8.0, changed.stdout
+        time.sleep(max(0.0, start_b + t_kill_s - time.time()))
         t_kill = h.signal("r1", signal.SIGKILL)
         time.sleep(2.5)
         codes = h.stop_daemons()

@@ -248,6 +248,25 @@ class FleetHarness:
         self.procs[name].proc.send_signal(sig)
         return t
 
+    def restart(self, name: str, timeout: float = 30.0) -> float:
+        """Run robot ``name``'s daemon again, with the same config, once the last one has
+        exited (a test kills it first); its log and stderr go to new files (``-<n>``).
+        Returns the wall time it said ready."""
+        old = self.procs[name]
+        old.proc.wait(timeout)
+        old.close()
+        n = sum(1 for p in self.dir.glob(f"{name}-*.stderr")) + 2
+        argv = [sys.executable, "-m", "p3dx", "daemon", str(self.configs[name])]
+        if self.log:
+            argv += ["--log", str(self.dir / f"{name}-{n}.mcap")]
+        p = _Proc(name, argv, self.dir / f"{name}-{n}.stderr")
+        self.procs[name] = p
+        deadline = time.monotonic() + timeout
+        while not p.ready.wait(0.1):
+            if p.proc.poll() is not None or time.monotonic() > deadline:
+                raise RuntimeError(f"daemon {name} did not start again: {p.stderr()[-2000:]}")
+        return time.time()
+
     def stop_daemons(self, timeout: float = 10.0) -> dict[str, int | None]:
         for p in self.procs.values():
             if p.proc.poll() is None:

@@ -40,6 +40,11 @@ _ROBOT_FAULTS = ("lost", "motors-off", "stalled", "estop")
 _ENABLE_GRACE_S = 0.5
 #: how many cancelled mission ids a daemon remembers (re-sent copies of their starts refused)
 _MAX_CANCELLED = 256
+#: a leader seen off its followers' mission this long has left it (restarted): long enough
+#: for its restarted daemon to hear, from the followers' states, what it left (s)
+_LEADER_LEFT_S = 0.5
+#: how long a peer's state saying "mission M runs, with this robot" is news (s)
+_OUTSIDE_FRESH_S = 1.0
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -66,6 +71,10 @@ class _Leader:
     name: str
     tracker: Any
     subs: list[Any]
+    #: its state was seen on this mission (a state off it after that: it left, restarted)
+    seen_on_mission: bool = False
+    #: monotonic time of the first state off this mission in a row (None: on it)
+    off_since: float | None = None
 
 
 class Daemon:
@@ -92,6 +101,11 @@ class Daemon:
         self.role: Any = None
         self.mission_id: str | None = None
         self.mission_data: Any = None
+        #: the robots of mission_id (leader first) when this robot is one of them
+        self.mission_robots: tuple[str, ...] | None = None
+        #: a mission this robot is in that runs without this daemon (it restarted during
+        #: it): (mission id, what the state's error says, monotonic time last heard)
+        self.outside: tuple[str, str, float] | None = None
         self.mode = "idle"
         self.estopped = False
         # Starts received and not yet installed (id -> ref), and the ids an e-stop or a stop
@@ -162,6 +176,9 @@ class Daemon:
                                         daemon=True)
         self._worker.start()
         self.bus.subscribe(FL.mission_key(cfg.fleet), self.on_control)
+        # Every robot's state: a daemon that (re)starts while a mission it is in runs hears
+        # so from its peers (it never joins it: see `_on_peer_state`).
+        self.bus.subscribe(f"p3dx/{cfg.fleet}/*/state", self._on_peer_state)
         self.bus.declare_alive(self.name)
         if cfg.bus.security is not None:
             self.bus.watch_links(self._on_link)
@@ -321,8 +338,9 @@ class Daemon:
             mission=self.mission_id, k=self.last_k,
             t_s=None if role is None else t_sip - role.start_t, err_m=self.last_err,
             rejected=self.counters.total_rejected,
-            error=(self.fault or self.counters.last_error or "")[:FL.MAX_TEXT] or None,
-            battery_v=battery_v)
+            error=(self.fault or self.counters.last_error or self._outside_text()
+                   or "")[:FL.MAX_TEXT] or None,
+            battery_v=battery_v, robots=self.mission_robots)
         self.bus.publish(FL.state_key(self.cfg.fleet, self.name), FL.encode(msg))
         return msg
 
@@ -539,12 +557,92 @@ class Daemon:
         # Only a leader running this mission gives usable state; anything else ages out and
         # the follower stops (a leader stopped, e-stopped or on another mission).
         if msg.mission != self.mission_id:
+            self._leader_off_mission(leader, msg)
             return
+        leader.seen_on_mission = True
+        leader.off_since = None
         if msg.mode not in _RUNNING_MODES:
             if msg.mode in _ROBOT_FAULTS + ("stopped", "done", "idle"):
                 self._leader_cannot_lead(leader, msg.mode, msg.error)
             return
         leader.tracker.update(FL.LeaderSample(msg.t_sip, msg.state, msg.a_m, msg.t, t_rx))
+
+    def _leader_off_mission(self, leader: _Leader, msg: Any) -> None:
+        """The leader's state is not on this mission. Before it installed the mission (its
+        worker is still building it) that is normal; after it was on it, or once the start
+        is past (a start arrives at least 0.2 s ahead and is refused 0.5 s late), the
+        leader's daemon left the mission: it restarted (a restarted daemon never rejoins:
+        its odometry restarted with its robot link). This follower's part ends, stopped,
+        saying why: nothing can resume it. Held for `_LEADER_LEFT_S` first, so that the
+        restarted leader hears from this follower's states what it left."""
+        now = time.monotonic()
+        with self._lock:
+            role = self.role
+            if role is None or role.is_leader or self.estopped or self.leader is not leader:
+                return
+            if msg.mission is not None and msg.mission in self._pending:
+                return  # a newer mission is being installed here too: it replaces this one
+            if not leader.seen_on_mission and time.time() < role.start_t + 1.0:
+                return
+            if leader.off_since is None:
+                leader.off_since = now
+            if now - leader.off_since < _LEADER_LEFT_S:
+                return
+            where = f"on mission {msg.mission}" if msg.mission else "on no mission"
+            why = (f"leader {leader.name} left the mission (its daemon is {where}, "
+                   f"{msg.mode}: restarted?)")
+            self._end_mission("stopped", why)
+            self.mode = "stopped"
+            self.last_cmd = (0.0, 0.0)
+            self.fault = (f"mission {self.mission_id}: {why}; this robot stopped; start a new "
+                          "mission")
+            self.robot.stop()
+            text = self.fault
+        self.event("warning", text)
+
+    def _on_peer_state(self, payload: bytes, key: str, t_rx: float) -> None:
+        """Any robot's state (advisory only: it never moves this robot). While this daemon
+        runs no mission, a peer's state of a running mission that lists this robot means
+        that the mission runs without it (this daemon restarted during it, or never got
+        its start): said in this robot's state and once as an event, while it lasts. Bad
+        states are dropped uncounted here (the follower that uses them counts them)."""
+        from p3dx import fleet as FL
+
+        if self.role is not None:
+            return
+        try:
+            msg = FL.decode(payload, FL.MAX_STATE_BYTES)
+            if not isinstance(msg, FL.StateMsg) or msg.sender != FL.robot_of_key(key) \
+                    or msg.sender == self.name:
+                return
+            FL.authorize(self.cfg.bus.security, msg)
+            FL.check_fresh(msg, t_rx, max_skew_s=self.cfg.max_clock_skew_s, max_age_s=2.0)
+        except FL.MessageError:
+            return
+        mid = msg.mission
+        if mid is None or not msg.robots or self.name not in msg.robots \
+                or msg.mode not in ("track", "posture", "leader-lost") \
+                or msg.t_s is None or msg.t_s < 1.0:
+            return
+        with self._lock:
+            if self.role is not None or mid == self.mission_id or mid in self._pending \
+                    or mid in self._cancelled:
+                return
+            news = self.outside is None or self.outside[0] != mid
+            what, then = ("waits for this robot, its leader", "its followers stop") \
+                if msg.robots[0] == self.name else ("runs without this robot", "the others go on")
+            text = (f"mission {mid} (robots {', '.join(msg.robots)}) {what}: this daemon is not "
+                    f"on it (restarted during it?) and never joins a running mission; {then}; "
+                    "start a new mission")
+            self.outside = (mid, text, time.monotonic())
+        if news:
+            self.event("warning", text)
+
+    def _outside_text(self) -> str | None:
+        out = self.outside
+        if out is None or time.monotonic() - out[2] > _OUTSIDE_FRESH_S:
+            return None
+        return out[1]
 
     def _leader_cannot_lead(self, leader: _Leader, mode: str, error: str | None) -> None:
         """The leader says it is not running the mission (its link dropped, its motors are
@@ -632,6 +730,7 @@ class Daemon:
                 cancelled = self._taken_back(msg.id)
                 if not cancelled:
                     self.mission_id = msg.id
+                    self.mission_robots = None
                     self.mode = "idle"
             if cancelled:
                 self._refuse_cancelled(msg.id, ref)
@@ -681,9 +780,11 @@ class Daemon:
         robot.enable_motors()
         self._installed_mono = time.monotonic()
         self.fault = None
+        self.outside = None
         self.counters.clear_error()  # a new mission starts with no error of the last one
         self.role = role
         self.mission_id = mission_id
+        self.mission_robots = tuple(r.name for r in mission.robots)
         self.mission_data = data
         self.estopped = False
         self.mode = "waiting"

@@ -374,23 +374,45 @@ class LiveTable:
 
 
 def _waiting_for(w: Watcher, names: list[str], mission_id: str | None) -> str:
-    """What a mission waits for: robots not seen, not on it, or stopped on a fault."""
+    """What a mission waits for: robots not seen, gone, not on it (a daemon restarted
+    during it never rejoins), waiting for their leader, or stopped on a fault."""
     with w.lock:
         states = {n: w.states.get(n) for n in names}
         alive = set(w.alive)
+    on = [s for s in states.values() if s is not None and s.mission == mission_id]
+    leader = next((s.robots[0] for s in on if s.robots), None)
+    # Before every daemon installed the mission, a robot not on it yet is no news.
+    under_way = any(s.t_s is not None and s.t_s > 1.0 for s in on)
     notes = []
     for n, st in states.items():
-        if n not in alive and st is None:
-            notes.append(f"{n} not seen")
-        elif n not in alive:
-            notes.append(f"{n} gone (daemon stopped or unreachable)")
+        who = f"leader {n}" if n == leader else n
+        if n not in alive:
+            notes.append(f"{who} {'not seen' if st is None else 'gone'} (daemon stopped or "
+                         "unreachable)"
+                         + (": its followers stop until it is back" if n == leader else ""))
+        elif st is not None and mission_id and st.mission != mission_id and not under_way:
+            notes.append(f"{who} not on mission {mission_id} yet")
         elif st is not None and mission_id and st.mission != mission_id:
-            notes.append(f"{n} is not on mission {mission_id} (restarted? {st.mode})")
+            notes.append(f"{who} left mission {mission_id} (its daemon restarted? {st.mode}; "
+                         + ("its followers stop; start a new mission)" if n == leader else
+                            "the others go on without it)"))
         elif st is not None and st.mode == "leader-lost":
             notes.append(f"{n} waits for its leader")
         elif st is not None and st.mode in ("lost", "motors-off", "stalled", "estop"):
-            notes.append(f"{n} {st.mode}")
+            notes.append(f"{who} {st.mode}")
     return "; ".join(notes)
+
+
+def _running(w: Watcher) -> tuple[str | None, list[str]]:
+    """The one mission robots run now (None: none, or several) and its robots."""
+    with w.lock:
+        running = {s.mission: s.robots for s in w.states.values()
+                   if s.mission and s.mode in ("waiting", "track", "posture", "leader-lost")}
+        seen = sorted(set(w.alive) | set(w.states))
+    if len(running) != 1:
+        return None, seen
+    mid, robots = running.popitem()
+    return mid, list(robots or seen)
 
 
 def _header(mission_id: str | None, waiting: str) -> str:
@@ -487,17 +509,16 @@ def run(args: argparse.Namespace) -> int:
                 return 1
             if args.once:
                 print(w.table())
+                mid, robots = _running(w)
+                waiting = _waiting_for(w, robots, mid) if mid else ""
+                if waiting:
+                    print(f"mission {mid} waiting: {waiting}")
                 return 0
             live = LiveTable(sys.stdout)
             w.live = live
             while True:
-                with w.lock:
-                    running = {s.mission for s in w.states.values()
-                               if s.mission and s.mode in ("waiting", "track", "posture",
-                                                           "leader-lost")}
-                    names = sorted(set(w.alive) | set(w.states))
-                mid = running.pop() if len(running) == 1 else None
-                live.show(_header(mid, _waiting_for(w, names, mid) if mid else "") + "\n"
+                mid, robots = _running(w)
+                live.show(_header(mid, _waiting_for(w, robots, mid) if mid else "") + "\n"
                           + w.table())
                 time.sleep(0.5)
         if args.action == "formation":

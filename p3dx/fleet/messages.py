@@ -104,6 +104,9 @@ class StateMsg:
     rejected: int = 0
     error: str | None = None
     battery_v: float | None = None
+    #: the robots of ``mission`` (leader first) while the sender is on it: a daemon that
+    #: restarted learns from its peers that a mission it is in runs without it
+    robots: tuple[str, ...] | None = None
     type: str = "state"
 
 
@@ -275,6 +278,21 @@ class _Check:
             out.append(number)
         return tuple(out)
 
+    def names(self, key: str, max_len: int) -> tuple[str, ...] | None:
+        """An optional list of at most ``max_len`` robot names."""
+        value = self._get(key, False)
+        if value is None:
+            return None
+        if not isinstance(value, list) or not all(isinstance(v, str) for v in value):
+            raise MessageError("schema", f"{self.kind}.{key}: expected a list of names")
+        if len(value) > max_len:
+            raise MessageError("range", f"{self.kind}.{key}: more than {max_len} names")
+        for v in value:
+            if not NAME_RE.fullmatch(v):
+                raise MessageError("schema", f"{self.kind}.{key}: {v[:40]!r} is not a name "
+                                             "(letters, digits, _ and -)")
+        return tuple(value)
+
     def mapping(self, key: str) -> dict[str, Any]:
         value = self._get(key, True)
         if not isinstance(value, dict):
@@ -335,7 +353,8 @@ def _decode_fields(obj: dict[str, Any], kind: str) -> Message:
                 "err_m": c.number("err_m", 0.0, 2 * _POS_MAX_M, required=False),
                 "rejected": c.integer("rejected", 0, 2**63),
                 "error": c.text("error", MAX_TEXT, required=False),
-                "battery_v": c.number("battery_v", 0.0, 100.0, required=False)}
+                "battery_v": c.number("battery_v", 0.0, 100.0, required=False),
+                "robots": c.names("robots", MAX_MISSION_ROBOTS)}
         if t_sip > head["t"] + 1.0:  # type: ignore[operator]
             raise MessageError("range", "state.t_sip: measured after it was sent")
     elif kind == "event":
