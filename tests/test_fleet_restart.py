@@ -11,6 +11,8 @@ import dataclasses
 import math
 import re
 import signal
+import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -171,10 +173,17 @@ def test_daemons_killed_and_restarted_during_a_mission(tmp_path: Path) -> None:
 
     with FleetHarness(mission, tmp_path, fleet="restart", log=False) as h:
         h.bus().subscribe(f"p3dx/{h.fleet}/*/state", on_state)
-        started = h.cli("start", str(tmp_path / "m.yaml"), "--in", "1", "--detach")
-        assert started.returncode == 0, started.stdout + started.stderr
-        assert _wait(lambda: all(seen[r] and last(r).mode == "track"
-                                 and (last(r).t_s or 0) > 2.0 for r in ROBOTS), 15.0)
+        # `p3dx fleet start` watching the mission (60 s): it returns when nobody runs it.
+        watch = subprocess.Popen([sys.executable, "-m", "p3dx", "fleet", "--config",
+                                  str(h.fleet_config), "start", str(tmp_path / "m.yaml"), "--in",
+                                  "1"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                                 text=True)
+        try:
+            assert _wait(lambda: all(seen[r] and last(r).mode == "track"
+                                     and (last(r).t_s or 0) > 2.0 for r in ROBOTS), 15.0)
+        except AssertionError:
+            watch.kill()
+            raise AssertionError(watch.communicate()[0]) from None
         mid = last("r1").mission
 
         # --- a follower's daemon killed and restarted: the leader and r2 go on
@@ -212,4 +221,16 @@ def test_daemons_killed_and_restarted_during_a_mission(tmp_path: Path) -> None:
         status = h.cli("status", "--once")
         assert re.search(r"r2\s+stopped .*leader r1 left the mission", status.stdout), \
             status.stdout
+        try:
+            out = watch.communicate(timeout=10)[0]
+        except subprocess.TimeoutExpired:
+            watch.kill()
+            raise AssertionError(f"fleet start still watching: {watch.communicate()[0]}") \
+                from None
+        assert watch.returncode == 1, out
+        assert "start: accepted by r1, r2, r3" in out
+        assert f"r3 left mission {mid} (its daemon restarted? idle" in out  # in the header
+        assert "\x1b" not in out  # not a terminal: plain lines
+        assert re.search(r"not done: r1, r2, r3 \(leader r1 left mission .*its followers stop",
+                         out), out[-3000:]
         h.stop_daemons()

@@ -33,7 +33,8 @@ import yaml
 
 from p3dx.tools.cli import ToolError, ToolFailure
 
-_END_MODES = ("done", "stopped", "estop", "idle", "lost", "motors-off", "stalled")
+#: the modes of a robot whose part of a mission is not over
+_RUN_MODES = ("waiting", "track", "posture", "leader-lost")
 #: where a fleet config is looked for when --config is not given
 FLEET_ENV = "P3DX_FLEET"
 DEFAULT_FLEET_FILE = "fleet.yaml"
@@ -381,8 +382,10 @@ def _waiting_for(w: Watcher, names: list[str], mission_id: str | None) -> str:
         alive = set(w.alive)
     on = [s for s in states.values() if s is not None and s.mission == mission_id]
     leader = next((s.robots[0] for s in on if s.robots), None)
-    # Before every daemon installed the mission, a robot not on it yet is no news.
-    under_way = any(s.t_s is not None and s.t_s > 1.0 for s in on)
+    # Before every daemon installed the mission, a robot not on it yet is no news (a start
+    # is refused 0.5 s late: past 1 s of mission time, one not on it never will be).
+    under_way = any((s.t_s is not None and s.t_s > 1.0) or (s.k is not None and s.k >= 10)
+                    for s in on)
     notes = []
     for n, st in states.items():
         who = f"leader {n}" if n == leader else n
@@ -407,7 +410,7 @@ def _running(w: Watcher) -> tuple[str | None, list[str]]:
     """The one mission robots run now (None: none, or several) and its robots."""
     with w.lock:
         running = {s.mission: s.robots for s in w.states.values()
-                   if s.mission and s.mode in ("waiting", "track", "posture", "leader-lost")}
+                   if s.mission and s.mode in _RUN_MODES}
         seen = sorted(set(w.alive) | set(w.states))
     if len(running) != 1:
         return None, seen
@@ -439,7 +442,9 @@ def _watch(w: Watcher, names: list[str], until: float, mission_id: str,
         ours = [s for s in states if s is not None and s.mission == mission_id]
         if any(s.mode not in ("waiting", "idle") for s in ours):
             started = True
-        if started and len(ours) == len(names) and all(s.mode in _END_MODES for s in ours):
+        # Over when no robot runs it any more: all done, or the others ended (a restarted
+        # leader's followers stop for good; a robot not on it never joins it).
+        if started and not any(s.mode in _RUN_MODES for s in ours):
             break
     w.live = None
     with w.lock:
