@@ -7,6 +7,7 @@ import argparse
 from pathlib import Path
 
 import matplotlib
+import numpy as np
 import pytest
 
 from p3dx.tools import cli
@@ -184,3 +185,186 @@ def test_each_mission_of_a_daemon_log_is_delimited(daemon_logs: dict) -> None:
         info = [r.data for r in read(log) if r.topic == "/mission/info"]
         assert [i["name"] for i in info] == ["exp-line", "exp-line-b"]
         assert all(i["robot"] == robot and i["robots"] == ["r1", "r2", "r3"] for i in info)
+
+
+def _cycles(log: Path, mission: str) -> list[dict]:
+    from p3dx.log import read
+
+    return [r.data for r in read(log)
+            if r.topic == "/mission/formation" and r.data["mission"] == mission]
+
+
+def _drawn(plot) -> dict[str, tuple]:  # robot -> (t of its error line, its trajectory x, y)
+    """What the figure draws for each robot (its lines' data, not pixels), and under
+    "shapes" the formation snapshots (unlabelled solid lines) as arrays of points."""
+    import matplotlib.pyplot as plt
+
+    from p3dx.tools.plotting import figure_run
+
+    fig = figure_run(None, plot.record, plot.names, title=plot.title)
+    try:
+        ax_xy, ax_err = fig.axes[0], fig.axes[1]
+        xy = {ln.get_label(): ln for ln in ax_xy.get_lines()}
+        err = {ln.get_label(): ln for ln in ax_err.get_lines()}
+        out: dict[str, tuple] = {
+            n: (np.asarray(err[n].get_xdata(), float), np.asarray(xy[n].get_xdata(), float),
+                np.asarray(xy[n].get_ydata(), float)) for n in plot.names}
+        out["shapes"] = tuple(np.asarray(ln.get_xydata()) for ln in ax_xy.get_lines()
+                              if ln.get_label().startswith("_") and ln.get_linestyle() == "-")
+        return out
+    finally:
+        plt.close(fig)
+
+
+def test_a_daemon_log_draws_each_mission_on_its_own_from_its_start(
+        daemon_logs: dict, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from p3dx.tools.plot import mission_plots
+
+    log = tmp_path / "r2.mcap"
+    log.write_bytes(daemon_logs["logs"]["r2"].read_bytes())
+    capsys.readouterr()
+    assert cli.main(["plot", str(log)]) == 0
+    outs = capsys.readouterr().out.split()
+    assert outs == [str(tmp_path / "r2-a-1.png"), str(tmp_path / "r2-b-2.png")]
+    assert all(Path(o).read_bytes().startswith(b"\x89PNG") for o in outs)
+    plots = mission_plots([str(log)])
+    t0 = daemon_logs["t0"]
+    assert [p.mission for p in plots] == ["a-1", "b-2"]
+    for plot in plots:
+        assert plot.names == ["r1", "r2"]  # a follower's log: its leader as it used it
+        end = plot.segments[0].end
+        assert plot.title.startswith({"a-1": "exp-line (id a-1, done at ",
+                                      "b-2": "exp-line-b (id b-2, estop at "}[plot.mission])
+        assert end["t_s"] >= (A_S if plot.mission == "a-1" else B_ESTOP_S) - t0
+        logged = _cycles(log, plot.mission)
+        drawn = _drawn(plot)
+        for robot in plot.names:
+            t, x, y = drawn[robot]
+            t = t[np.isfinite(t)]
+            # The mission's own time, from its start (the first step within a cycle of it,
+            # or a few later if the leader's first state came late), forward only, and no
+            # further than it ran: no line goes back to another mission's time.
+            assert np.array_equal(t, [c["t_s"] for c in logged])
+            assert -t0 <= t[0] <= 0.5, (plot.mission, robot, t[0])
+            assert np.all(np.diff(t) > 0) and t[-1] <= end["t_s"] + t0
+            j = logged[0]["names"].index(robot)
+            assert np.array_equal(x[np.isfinite(x)], [c["xy"][j][0] for c in logged])
+            assert np.array_equal(y[np.isfinite(y)], [c["xy"][j][1] for c in logged])
+    # B starts where the leader stood at A's end: A's trajectory is not in B's figure.
+    b_r1 = _drawn(plots[1])["r1"]
+    assert np.hypot(b_r1[1][0] - daemon_logs["lead_b"][0], b_r1[2][0] - daemon_logs["lead_b"][1]) \
+        < 0.3
+
+
+def test_mission_picks_one_by_number_or_id(daemon_logs: dict, tmp_path: Path,
+                                           capsys: pytest.CaptureFixture[str]) -> None:
+    log = str(daemon_logs["logs"]["r1"])
+    for which in ("2", "b-2"):
+        out = tmp_path / f"pick-{which}.png"
+        assert cli.main(["plot", log, "--mission", which, "--out", str(out)]) == 0
+        assert capsys.readouterr().out.split() == [str(out)] and out.is_file()
+    assert cli.main(["plot", log, "--mission", "3", "--out", str(tmp_path / "x.png")]) == 2
+    err = capsys.readouterr().err
+    assert "no mission '3'" in err and "1 = exp-line (id a-1, done" in err
+    assert not (tmp_path / "x.png").exists()
+
+
+def test_several_robots_logs_draw_each_mission_together(
+        daemon_logs: dict, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from p3dx.tools.plot import mission_plots
+
+    logs = {r: tmp_path / p.name for r, p in daemon_logs["logs"].items()}
+    for r, p in logs.items():
+        p.write_bytes(daemon_logs["logs"][r].read_bytes())
+    paths = [str(logs[r]) for r in ("r1", "r2", "r3")]
+    capsys.readouterr()
+    assert cli.main(["plot", *paths]) == 0
+    assert capsys.readouterr().out.split() == [str(tmp_path / "a-1.png"),
+                                               str(tmp_path / "b-2.png")]
+    assert cli.main(["plot", *paths]) == 2  # both exist: nothing replaced unasked
+    assert "a-1.png, " in capsys.readouterr().err
+    for plot in mission_plots(paths):
+        assert plot.names == ["r1", "r2", "r3"]
+        assert plot.sources == {r: str(logs[r]) for r in plot.names}  # each robot its own
+        drawn = _drawn(plot)
+        for robot in plot.names:
+            own = _cycles(logs[robot], plot.mission)
+            j = own[0]["names"].index(robot)
+            x = drawn[robot][1]
+            assert np.array_equal(x[np.isfinite(x)], [c["xy"][j][0] for c in own]), robot
+        # The formation as three robots: every snapshot a closed triangle of them.
+        shapes = drawn["shapes"]
+        assert len(shapes) == 8 and all(len(s) == 4 and np.array_equal(s[0], s[-1])
+                                        for s in shapes)
+
+
+def test_older_daemon_logs_split_by_mission_id_and_gaps_stay_gaps(tmp_path: Path) -> None:
+    """No /mission/info or /mission/end (logs from before them): the id in every cycle
+    splits the missions; a step not logged is a gap, a cycle logged after its end counts."""
+    from p3dx.log import LogWriter
+    from p3dx.tools.plot import mission_plots
+
+    log = tmp_path / "old.mcap"
+
+    def cycle(w: LogWriter, mission: str, k: int, t_s: float | None, t: float,
+              names: tuple[str, ...] = ("r1", "r2")) -> None:
+        me, lead = [0.1 * k, 1.0, 0.0, 0.3, 0.0], [0.1 * k, 0.0, 0.0, 0.3, 0.0]
+        w.message("/mission/formation", t, {
+            "k": k, "t_s": t_s, "names": list(names), "robot": "r2", "mission": mission,
+            "xy": [lead[:2], me[:2]], "psi": [0.0, 0.0], "measured": [lead, me],
+            "xi_d": [[0.1 * k, 0.0], [0.1 * k, 1.0]], "z": [0, 0], "zd": [0, 0],
+            "mode": "track"}, "p3dx.Formation")
+
+    with LogWriter(str(log)) as w:
+        for k in (0, 1, 2, 4, 5):  # step 3 missing
+            cycle(w, "m-1", k, 0.1 * k + 0.01, 1000.0 + 0.1 * k)
+        for k in range(3):
+            cycle(w, "m-2", k, 0.1 * k - 0.02, 2000.0 + 0.1 * k)
+        # As daemons logged a cycle an e-stop cut short: the robot alone named, no t_s.
+        cycle(w, "m-2", 3, None, 2000.3, names=("r2",))
+    first, second = mission_plots([str(log)])
+    assert (first.mission, second.mission) == ("m-1", "m-2")
+    assert first.record.t.shape == (6,) and np.isnan(first.record.t[3])
+    assert np.isnan(first.record.xy[3]).all()  # the lines break there
+    assert second.record.t[0] == pytest.approx(-0.02)
+    assert second.names == ["r1", "r2"] and second.record.xy[3, 1, 1] == 1.0  # its own y
+    assert np.isnan(second.record.xy[3, 0]).all()
+
+
+def test_a_cycle_stopped_while_its_command_goes_out_names_its_robots(tmp_path: Path) -> None:
+    """An e-stop between a follower's step and its log record (here: as the command goes
+    out) must not relabel the cycle: its leader's state was logged as the follower's."""
+    import json
+    import time
+
+    from fleet_helpers import MISSION, TEXT, control, make_daemon, sip
+
+    from p3dx import fleet as FL
+    from p3dx.log import LogWriter, read
+
+    d, fake, bus = make_daemon("r2")
+    d.writer = LogWriter(str(tmp_path / "r2.mcap"))
+    try:
+        now = time.time()
+        sip(d, now - 0.03, *MISSION.robots[1].start)
+        control(d, FL.StartMsg("cli", now, 1, "m-1", now, TEXT))
+        lead = MISSION.robots[0].start
+        state = FL.StateMsg("r1", now, 1, now, (lead[0], lead[1], lead[2], 0.0, 0.0), 0.2,
+                            "track", mission="m-1")
+        bus.subs["p3dx/f/r1/state"](FL.encode(state), "p3dx/f/r1/state", time.time())
+        sent = fake.set_velocity
+
+        def estop_as_it_goes_out(v: float, w: float) -> bool:
+            d.estop("while the command went out")
+            return sent(v, w)
+
+        fake.set_velocity = estop_as_it_goes_out  # type: ignore[method-assign]
+        sip(d, now + 0.07, *MISSION.robots[1].start)
+    finally:
+        d.close()
+    rows = [r.data for r in read(tmp_path / "r2.mcap") if r.topic == "/mission/formation"]
+    assert len(rows) == 1
+    assert rows[0]["names"] == ["r1", "r2"] and len(rows[0]["measured"]) == 2, \
+        json.dumps(rows[0])[:300]
+    assert rows[0]["mission"] == "m-1" and rows[0]["t_s"] == pytest.approx(0.07, abs=1e-3)
+    assert rows[0]["xy"][1] == pytest.approx(list(MISSION.robots[1].start[:2]), abs=1e-6)

@@ -36,7 +36,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "calibrate": ("calibrate", "identify the dynamic-model parameters theta from a run or a log"),
     "daemon": ("daemon", "on-robot daemon: driver, formation role, fleet bus and log"),
     "fleet": ("fleet", "start, stop or e-stop a mission on a fleet of daemons"),
-    "plot": ("plot", "plot trajectories and errors of a logged run as PNG"),
+    "plot": ("plot", "plot trajectories and errors of logged missions as PNG, one per mission"),
     "ros2": ("ros2", "serve a robot on a ROS 2 network as a driver node (DDS, no ROS install)"),
     "bench": ("bench", "measure codec, emulator, driver, control and fleet performance"),
 }

@@ -323,7 +323,7 @@ class Daemon:
         t_cmd = self.robot.last_tx_time if decision and decision.command else None
         # The state goes out right after the command: the followers get it at once.
         msg = self._publish_state(t_sip, own, st.battery_v)
-        self._after_step(msg, decision, st, t_cmd, t_use, mode_changed, leader_name)
+        self._after_step(msg, decision, st, t_cmd, t_use, mode_changed, leader_name, role)
         if self.ros2 is not None and decision is not None and role is not None:
             self.ros2.step(role.full, decision.k, decision.xi_d)
 
@@ -376,7 +376,7 @@ class Daemon:
 
     def _after_step(self, msg: Any, decision: Any, st: Any, t_cmd: float | None,
                     t_use: float | None, mode_changed: tuple[str, str],
-                    leader_name: str | None) -> None:
+                    leader_name: str | None, role: Any) -> None:
         was, now_mode = mode_changed
         if was != now_mode:
             if now_mode == "leader-lost":
@@ -393,8 +393,8 @@ class Daemon:
         t = msg.t_sip
         res = decision.result
         lead = decision.leader
-        names = [self.name] if self.role is None or self.role.is_leader \
-            else [self.role.leader, self.name]
+        # The role that stepped, not self.role: a stop may have ended it since.
+        names = [self.name] if role.is_leader else [role.leader, self.name]
         cycle: dict[str, Any] = {
             "robot": self.name, "k": decision.k, "mode": decision.mode, "t_sip": t,
             "sip_to_cmd_s": (t_cmd - st.t) if t_cmd is not None else None,
@@ -413,8 +413,8 @@ class Daemon:
             measured = [list(lead.state), list(msg.state)] if lead is not None \
                 else [list(msg.state)]
             self._log("/mission/formation", t, {
-                "k": decision.k, "t_s": t - self.role.start_t if self.role else None,
-                "names": names, "robot": self.name, "mission": self.mission_id,
+                "k": decision.k, "t_s": t - role.start_t,
+                "names": names, "robot": self.name, "mission": role.id,
                 "xy": [m[:2] for m in measured], "psi": [m[2] for m in measured],
                 "measured": measured, "xi_d": res.xi_d, "z": res.z, "zd": res.zd,
                 "mode": res.mode,

@@ -1,56 +1,98 @@
-"""``p3dx plot run.mcap``: the figures of a logged mission run as PNG."""
+"""``p3dx plot LOG.mcap …``: the figures of logged missions as PNG, one per mission.
+
+A ``p3dx run --log`` log holds one mission: ``LOG.png``. A daemon's log holds every mission
+its robot ran, each drawn on its own from its start (``LOG-<mission id>.png``); several
+robots' daemon logs draw each mission they share with all their robots together
+(``<mission id>.png`` beside the first log). ``--mission`` picks one (see `p3dx.mission_log`).
+"""
 
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
-
-import numpy as np
 
 from p3dx.tools.cli import ToolError
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("log", help="an MCAP log written by p3dx run --log or p3dx daemon")
-    p.add_argument("-o", "--out", metavar="FILE.png", help="output (default: LOG with .png)")
+    p.add_argument("log", nargs="+",
+                   help="an MCAP log written by p3dx run --log or p3dx daemon; several daemon "
+                        "logs (one per robot) draw each mission's robots together")
+    p.add_argument("-o", "--out", metavar="FILE.png",
+                   help="output (default: LOG.png, LOG-<mission>.png for a daemon's log); "
+                        "with several figures, -<mission> is added to its name")
+    p.add_argument("--mission", metavar="N|ID",
+                   help="only this mission: its number in the log (1 = the first) or its id")
     p.add_argument("--force", action="store_true",
                    help="overwrite the output if it exists (without: refused, exit 2)")
 
 
 def record_from_log(path: str):  # -> tuple[RunRecord, list[str]]
-    """Rebuild a run's record from its ``/mission/formation`` messages."""
+    """The record of a log's first mission and its robots."""
     record, names, _ = read_mission_log(path)
     return record, names
 
 
 def read_mission_log(path: str):  # -> tuple[RunRecord, list[str], dict | None]
-    """The run's record, its robots and its ``/mission/info`` (name …; None in older logs)."""
-    from p3dx.control.mission import RunRecord
-    from p3dx.log import LogFormatError, read
+    """A log's first mission: its record, its robots and its ``/mission/info`` (None in
+    older logs)."""
+    plot = mission_plots([path])[0]
+    return plot.record, plot.names, plot.info
 
-    rows = []
-    info = None
+
+def mission_plots(paths: list[str], which: str | None = None, *,
+                  skipped: list[str] | None = None) -> list:  # -> list[MissionPlot]
+    """What each figure draws, in the order the missions started. A mission that ended
+    before its first step has nothing to draw: left out (said in ``skipped``), or an error
+    when it is the one asked for, or when no mission has anything."""
+    from p3dx.mission_log import MissionLogError, mission_plot, missions_in, pick
+
     try:
-        for rec in read(path):
-            if rec.topic == "/mission/formation":
-                rows.append(rec.data)
-            elif rec.topic == "/mission/info" and info is None:
-                info = rec.data
-    except (LogFormatError, OSError) as exc:
+        missions = missions_in(paths)
+        if which is not None:
+            missions = [pick(missions, which, ", ".join(paths))]
+        plots = []
+        for segs in missions:
+            try:
+                plots.append(mission_plot(segs))
+            except MissionLogError as exc:
+                if which is not None:
+                    raise
+                if skipped is not None:
+                    skipped.append(str(exc))
+    except MissionLogError as exc:
         raise ToolError(str(exc)) from None
-    if not rows:
-        raise ToolError(f"{path}: no /mission/formation messages (is it a mission log?)")
-    names = list(rows[0]["names"])
-    t = np.array([r["t_s"] for r in rows])
-    measured = np.array([r["measured"] for r in rows])
-    n = len(t)
-    zero = np.zeros((n, len(names)))
-    record = RunRecord(
-        t=t, xy=np.array([r["xy"] for r in rows]), psi=np.array([r["psi"] for r in rows]),
-        xi_d=np.array([r["xi_d"] for r in rows]), z=np.array([r["z"] for r in rows]),
-        zd=np.array([r["zd"] for r in rows]), u=measured[:, :, 3], w=measured[:, :, 4],
-        uc=zero, wc=zero, moving=np.ones(n, bool), ref_psi=np.zeros(n))
-    return record, names, info
+    if not plots:
+        raise ToolError(f"{', '.join(paths)}: no mission in it has a cycle logged")
+    return plots
+
+
+def output_names(paths: list[str], plots: list, out: str | None) -> list[str]:
+    """Where each figure goes (see the module doc); a mission id twice (restarted in one
+    log) gets -2, -3 …"""
+    from p3dx.mission_log import file_part
+
+    first = Path(paths[0])
+    names: list[str] = []
+    for plot in plots:
+        mid = plot.mission
+        if out is not None:
+            base = Path(out)
+            name = str(base) if len(plots) == 1 else \
+                str(base.with_name(f"{base.stem}-{file_part(mid or 'mission')}{base.suffix}"))
+        elif mid is None:
+            name = str(first.with_suffix(".png"))
+        elif len(paths) == 1:
+            name = str(first.with_name(f"{first.stem}-{file_part(mid)}.png"))
+        else:
+            name = str(first.with_name(f"{file_part(mid)}.png"))
+        stem, n = name, 2
+        while name in names:
+            name = str(Path(stem).with_name(f"{Path(stem).stem}-{n}{Path(stem).suffix}"))
+            n += 1
+        names.append(name)
+    return names
 
 
 def run(args: argparse.Namespace) -> int:
@@ -59,15 +101,20 @@ def run(args: argparse.Namespace) -> int:
     require("matplotlib", "plot")
     from p3dx.tools.plotting import plot_run
 
-    if not Path(args.log).is_file():
-        raise ToolError(f"{args.log}: no such file")
-    out = args.out or str(Path(args.log).with_suffix(".png"))
+    for log in args.log:
+        if not Path(log).is_file():
+            raise ToolError(f"{log}: no such file")
+    skipped: list[str] = []
+    plots = mission_plots(args.log, args.mission, skipped=skipped)
+    outs = output_names(args.log, plots, args.out)
     # A figure made earlier (maybe of another run, maybe annotated) is not replaced unasked.
-    if Path(out).exists() and not args.force:
-        raise ToolError(f"{out} exists: not overwriting it (--force to replace it, or "
-                        "--out another.png)")
-    record, names, info = read_mission_log(args.log)
-    title = str(info["name"]) if info and info.get("name") else Path(args.log).stem
-    plot_run(None, record, names, out, title=title)
-    print(out)
+    existing = [o for o in outs if Path(o).exists()]
+    if existing and not args.force:
+        raise ToolError(f"{', '.join(existing)} exists: not overwriting it (--force to "
+                        "replace it, or --out another.png)")
+    for line in skipped:
+        print(f"no figure: {line}", file=sys.stderr)
+    for plot, out in zip(plots, outs, strict=True):
+        plot_run(None, plot.record, plot.names, out, title=plot.title)
+        print(out)
     return 0

@@ -58,9 +58,12 @@ def figure_run(mission: Mission | None, rec: RunRecord, names: Sequence[str], *,
     for i, name in enumerate(names):
         c = COLORS[i % len(COLORS)]
         ax_xy.plot(rec.xy[:, i, 0], rec.xy[:, i, 1], color=c, lw=1.2, label=name)
-        ax_xy.plot(*rec.xy[0, i], "o", color=c, ms=4)
+        first = np.flatnonzero(np.isfinite(rec.xy[:, i, 0]))[:1]  # where it starts
+        ax_xy.plot(rec.xy[first, i, 0], rec.xy[first, i, 1], "o", color=c, ms=4)
     # The formation at intervals: actual polygon (solid) and desired places (dashed grey).
-    for k in np.linspace(0, len(t) - 1, snapshots).astype(int):
+    # (Among the steps where every robot has a position: a log may have gaps.)
+    steps = np.flatnonzero(np.all(np.isfinite(rec.xy), axis=(1, 2)))
+    for k in steps[np.linspace(0, len(steps) - 1, snapshots).astype(int)] if len(steps) else []:
         pts = rec.xy[k]
         ax_xy.plot(*np.vstack([pts, pts[:1]]).T, color="k", lw=0.6, alpha=0.6)
         des = rec.xi_d[k]
@@ -70,7 +73,8 @@ def figure_run(mission: Mission | None, rec: RunRecord, names: Sequence[str], *,
     ax_xy.set_ylabel("y (m)")
     if title is None:
         title = mission.name if mission is not None else "run"
-    ax_xy.set_title(f"{title}: trajectories, formation every {t[-1] / max(1, snapshots - 1):.0f} s")
+    every = np.nanmax(t) / max(1, snapshots - 1)
+    ax_xy.set_title(f"{title}: trajectories, formation every {every:.0f} s")
     ax_xy.legend(loc="best", fontsize=8)
     ax_xy.grid(alpha=0.3)
 
