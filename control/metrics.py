@@ -38,17 +38,72 @@ class RunRecord:
     ref_psi: FloatArray  # (K,)
 
 
-def steady_mask(mission: Mission, t: FloatArray, moving: NDArray[np.bool_],
-                events: Sequence[float] | None = None) -> NDArray[np.bool_]:
-    """Steady state: reference moving, from min(15 s, first event - 7 s) on, leaving out the
-    10 s after each formation change or reference stop/start (``events``: mission.events())."""
-    if events is None:
-        events = mission.events()
-    first = min([15.0] + [e - 7.0 for e in events])
-    mask = moving & (t >= first)
-    for e in events:
-        mask &= ~((t >= e) & (t < e + 10.0))
+#: The robots start far from their places: steady state starts no earlier than this (s), the
+#: convergence target of a start 2.5 m off.
+STARTUP_S = 15.0
+#: After a formation change's blend, the samples of this long (s) are left out: the error the
+#: blend left decays (measured: sim-line's blends are back under 1.5 mm within 3 s).
+SETTLE_BLEND_S = 3.0
+#: After the reference starts to move again, the samples of this long (s) are left out: the
+#: followers stood facing round the leader (a turn at the stop swings them) and must turn to
+#: the new direction of travel first (measured: exp-right-angle under 1.5 mm within 5 s).
+SETTLE_START_S = 5.0
+#: A robot has converged once its error stays below this (m).
+CONVERGED_M = 0.05
+#: A stop of the reference counts as a hold (its end measured) from this many samples.
+HOLD_MIN_SAMPLES = 5
+
+
+@dataclass(frozen=True)
+class Window:
+    """One interval of steady state: samples ``first`` to ``last`` (indices, inclusive) at
+    times ``t_start_s`` to ``t_end_s``."""
+
+    first: int
+    last: int
+    t_start_s: float
+    t_end_s: float
+
+
+def steady_mask(mission: Mission, t: FloatArray, moving: NDArray[np.bool_]) -> NDArray[np.bool_]:
+    """Steady state: the reference moving, from STARTUP_S on, leaving out each transition and
+    the settle time after it: a formation change from its t_s to SETTLE_BLEND_S after the end
+    of its blend; the reference from its stop (it is not moving then) to SETTLE_START_S after
+    it starts again."""
+    t = np.asarray(t, float)
+    eps = 1e-9
+    mask = np.asarray(moving, bool) & (t >= STARTUP_S - eps)
+    for change in mission.formation[1:]:
+        end = change.t_s + change.blend_s + SETTLE_BLEND_S
+        mask &= ~((t >= change.t_s - eps) & (t < end - eps))
+    flips = np.nonzero(np.asarray(moving[1:]) & ~np.asarray(moving[:-1]))[0] + 1
+    for k in flips:  # the reference starts to move again at t[k]
+        mask &= ~((t >= t[k] - eps) & (t < t[k] + SETTLE_START_S - eps))
     return mask
+
+
+def steady_windows(mission: Mission, t: FloatArray,
+                   moving: NDArray[np.bool_]) -> tuple[list[Window], NDArray[np.bool_], bool]:
+    """The intervals of steady state (the runs of :func:`steady_mask`), the mask, and whether
+    it is the fallback: a run too short for any interval (a test, ``--duration``) is measured
+    over the moving samples of its second half, as one or more intervals."""
+    t = np.asarray(t, float)
+    mask = steady_mask(mission, t, moving)
+    fallback = not mask.any()
+    if fallback:
+        mask = np.asarray(moving, bool) & (t >= t[-1] / 2)
+    windows = []
+    k = 0
+    while k < len(mask):
+        if mask[k]:
+            j = k
+            while j + 1 < len(mask) and mask[j + 1]:
+                j += 1
+            windows.append(Window(k, j, float(t[k]), float(t[j])))
+            k = j + 1
+        else:
+            k += 1
+    return windows, mask, fallback
 
 
 def _hold_blocks(moving: NDArray[np.bool_]) -> list[tuple[int, int]]:
@@ -68,21 +123,20 @@ def _hold_blocks(moving: NDArray[np.bool_]) -> list[tuple[int, int]]:
 
 
 def mission_metrics(mission: Mission, rec: RunRecord, names: Sequence[str]) -> dict[str, Any]:
-    """The figures of a run (mm, degrees, s), overall and per robot."""
+    """The figures of a run (mm, degrees, s), overall and per robot (README "Metrics")."""
     err = rec.xy - rec.xi_d  # (K, N, 2)
     norm = np.hypot(err[..., 0], err[..., 1])
     events = mission.events()
-    ss = steady_mask(mission, rec.t, rec.moving, events)
-    if not ss.any():
-        # A run too short for the steady window (a test, --duration): its second half.
-        ss = rec.moving & (rec.t >= rec.t[-1] / 2)
+    windows, ss, fallback = steady_windows(mission, rec.t, rec.moving)
     ez = F.formation_error(rec.z, rec.zd)  # (K, N, 2), alpha rows wrapped
+    # The largest |ex| or |ey| of each robot at each sample.
+    axis_err = np.max(np.abs(err), axis=2)  # (K, N)
 
     first_event = events[0] if events else float(rec.t[-1]) + 1.0
 
     def converge(i: int) -> float | None:
         window = rec.t < first_event
-        bad = np.nonzero(window & (norm[:, i] > 0.05))[0]
+        bad = np.nonzero(window & (norm[:, i] > CONVERGED_M))[0]
         if not window.any():
             return None
         if len(bad) == 0:
@@ -92,12 +146,12 @@ def mission_metrics(mission: Mission, rec: RunRecord, names: Sequence[str]) -> d
             return None
         return float(rec.t[last + 1])
 
-    holds = [(a, b) for a, b in _hold_blocks(rec.moving) if b - a >= 5 and a > 0]
+    holds = [(a, b) for a, b in _hold_blocks(rec.moving) if b - a >= HOLD_MIN_SAMPLES and a > 0]
     per_robot: dict[str, Any] = {}
     for i, name in enumerate(names):
         r: dict[str, Any] = {}
         if ss.any():
-            r["ss_max_mm"] = float(np.max(np.abs(err[ss, i, :])) * 1000)
+            r["ss_max_mm"] = float(np.max(axis_err[ss, i]) * 1000)
             r["rms_mm"] = float(np.sqrt(np.mean(norm[ss, i] ** 2)) * 1000)
             if i > 0:
                 r["ss_alpha_max_deg"] = float(np.degrees(np.max(np.abs(ez[ss, i, 0]))))
@@ -105,6 +159,11 @@ def mission_metrics(mission: Mission, rec: RunRecord, names: Sequence[str]) -> d
         if holds:
             # Error at the end of each stop, once the robots have settled.
             r["hold_max_mm"] = float(max(norm[b - 1, i] for _, b in holds) * 1000)
+            if i == 0:
+                # The leader's heading at the end of each stop against the reference's.
+                r["hold_heading_max_deg"] = max(abs(math.degrees(math.remainder(
+                    float(rec.psi[b - 1, 0] - rec.ref_psi[b - 1]), 2 * math.pi)))
+                    for _, b in holds)
             last = holds[-1][1] - 1
             if i == 0 and last == len(rec.t) - 1:
                 # The fixed point the mission ends at: the leader's heading there.
@@ -117,13 +176,24 @@ def mission_metrics(mission: Mission, rec: RunRecord, names: Sequence[str]) -> d
         values = [r[key] for r in per_robot.values() if r.get(key) is not None]
         return max(values) if values else None
 
+    intervals = []
+    for w in windows:
+        span = axis_err[w.first:w.last + 1]
+        robot = int(np.argmax(np.max(span, axis=0)))
+        intervals.append({"t_start_s": w.t_start_s, "t_end_s": w.t_end_s,
+                          "ss_max_mm": float(np.max(span) * 1000), "robot": names[robot]})
+    worst_interval = max(intervals, key=lambda x: x["ss_max_mm"]) if intervals else None
     return {
         "mission": mission.name,
         "ss_max_mm": worst("ss_max_mm"),
         "rms_mm": worst("rms_mm"),
         "hold_max_mm": worst("hold_max_mm"),
+        "hold_heading_max_deg": worst("hold_heading_max_deg"),
         "final_heading_error_deg": worst("final_heading_error_deg"),
         "t_converge_s": worst("t_converge_s"),
+        "steady_intervals": intervals,
+        "worst_interval": worst_interval,
+        "steady_fallback": fallback,
         "paper_error_mm": mission.paper_error_mm,
         "robots": per_robot,
     }

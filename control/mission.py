@@ -13,7 +13,7 @@ The public names of the mission, in one place. They live along their concepts:
 
 from __future__ import annotations
 
-from .metrics import RunRecord, mission_metrics, steady_mask
+from .metrics import RunRecord, Window, mission_metrics, steady_mask, steady_windows
 from .mission_control import (
     PAPER_LAW_V_MAX_MPS,
     POINT_SPEED_HEADROOM_MPS,
@@ -48,6 +48,7 @@ __all__ = [
     "MAX_NAME_CHARS", "MAX_ROBOTS", "MAX_SEGMENTS", "MAX_T0_S", "MAX_TEXT_CHARS", "MIN_T0_S",
     "PAPER_LAW_V_MAX_MPS", "POINT_SPEED_HEADROOM_MPS", "ROBOT_NAME_RE", "ROBOT_NAME_RULE",
     "ControllerConfig", "EmulatorConfig", "FormationChange", "Law", "Mission", "MissionController",
-    "MissionError", "RobotSpec", "RunRecord", "StepResult", "control_every",
+    "MissionError", "RobotSpec", "RunRecord", "StepResult", "Window", "control_every",
     "load_mission", "mission_metrics", "pair_mission", "parse_mission", "steady_mask",
+    "steady_windows",
 ]

@@ -235,8 +235,9 @@ class MissionController:
         goal = self._goal(k + 1 + math.ceil(delay))
         if goal is not None:
             if self._posture is None or self._posture_goal != goal:
+                # Turns at the controller's turn-rate bound (the robot's, or below it).
                 self._posture = PostureController(goal, self.a[0], v_max=0.3,
-                                                  w_max=float(min(1.0, self.w_max[0])))
+                                                  w_max=float(self.w_max[0]))
                 self._posture_goal = goal
             cmd = self._posture.step(s[0])
             ud[0], wd[0] = float(np.ravel(cmd.ud)[0]), float(np.ravel(cmd.wd)[0])

@@ -6,15 +6,23 @@ turn on the spot: turning in place moves it by ``a*sin(dpsi)`` (0.14 m for 45 de
 right-angle experiment) therefore needs a manoeuvre. :class:`PostureController` works on
 the axle centre, which a pure rotation leaves in place:
 
-1. ``TURN``: turn on the spot towards the axle goal (or away from it, to drive backwards,
-   if that is the shorter turn);
-2. ``DRIVE``: drive to it, steering at the goal's bearing on the way;
-3. ``ALIGN``: turn on the spot to the final heading;
-4. ``DONE``: zero velocities.
+1. ``TURN``: turn on the spot towards the axle's target (or away from it, to drive
+   backwards, if that is the shorter turn);
+2. ``DRIVE``: drive to it, steering at the target's bearing on the way;
+3. ``ALIGN``: turn on the spot to the final heading, the shorter way round;
+4. ``BACK`` (via the goal only): drive straight, backwards, by ``a`` to the axle goal;
+5. ``DONE``: hold the pose: the axle on its goal along the heading, and the heading (the
+   wheels' noise and the firmware's ramps would let it drift while the reference stays).
 
 The goal is given for the offset point (the leader's reference is the offset point); the
 axle goal is ``goal_xy - a*(cos psi_f, sin psi_f)``, so that once the axle is there with
 heading psi_f the offset point is on the goal.
+
+Two plans, the quicker chosen at the first step (turns at ``w_max``, drives at ``v_max``):
+*direct*, the axle's target is the axle goal; *via the goal*, the axle drives to the offset
+goal itself, turns there and backs off by ``a``. At a corner (the robot on its goal, a new
+heading) the direct plan turns 180 deg whatever the corner's angle (it first turns away from
+the new heading, to the chord's bearing), the plan via the goal turns only the corner's angle.
 
 It outputs desired body velocities ``(ud, wd)`` every sample, to be turned into commands
 by :func:`p3dx.control.dynamic.dynamic_control` like the formation controller's. Pure: no
@@ -38,7 +46,8 @@ class Phase(enum.IntEnum):
     TURN = 0
     DRIVE = 1
     ALIGN = 2
-    DONE = 3
+    BACK = 3
+    DONE = 4
 
 
 class PostureCommand(NamedTuple):
@@ -58,7 +67,10 @@ class PostureController:
     ``k_pos`` (1/s) and ``k_psi`` (1/s) are the proportional gains on the axle distance and
     the heading error. The manoeuvre ends when the axle is within ``pos_tol`` of its goal
     along the heading and the heading within ``psi_tol``, with the robot nearly still.
-    If the axle drifts more than ``3*pos_tol`` from its goal while aligning, it starts over.
+    If the axle drifts more than ``3*pos_tol`` from its target while aligning, it starts over
+    (the direct plan, from where it is). The gains are as high as one sample of command latency
+    and a plant 20 % off allow without overshoot (the loop ψ(k+1) = ψ(k) + T0·k·e(k−1) is well
+    damped up to k·T0 ≈ 0.25).
     """
 
     def __init__(
@@ -68,8 +80,8 @@ class PostureController:
         *,
         v_max: float = 0.3,
         w_max: float = 1.0,
-        k_pos: float = 1.2,
-        k_psi: float = 1.5,
+        k_pos: float = 2.0,
+        k_psi: float = 2.5,
         pos_tol: float = 0.004,
         psi_tol: float = np.deg2rad(0.5),
         allow_reverse: bool = True,
@@ -94,6 +106,20 @@ class PostureController:
             axis=-1,
         )
         self.phase = np.full(len(self.goal), int(Phase.TURN))
+        #: per robot: the plan via the goal (None until the first step chooses)
+        self.via: NDArray[np.bool_] | None = None
+
+    def _plan_cost(self, ax: FloatArray, ay: FloatArray, psi: FloatArray,
+                   tx: FloatArray, ty: FloatArray, extra: float) -> FloatArray:
+        """Time (s) of turn to the target (or away, backwards), drive, turn to the final
+        heading, then ``extra`` m more straight, at the limits."""
+        dist = np.hypot(tx - ax, ty - ay)
+        to = wrap_angle(np.arctan2(ty - ay, tx - ax) - psi)
+        if self.allow_reverse:
+            to = np.where(np.abs(to) > 0.5 * np.pi, wrap_angle(to + np.pi), to)
+        to = np.where(dist <= self.pos_tol, 0.0, to)
+        final = np.abs(wrap_angle(self.goal[:, 2] - (psi + to)))
+        return (np.abs(to) + final) / self.w_max + (dist + extra) / self.v_max
 
     def step(self, state: ArrayLike) -> PostureCommand:
         """One sample: ``state`` ``(5,)`` or ``(N, 5)`` offset-point states -> velocities."""
@@ -101,7 +127,17 @@ class PostureController:
         psi, u, w = s[:, 2], s[:, 3], s[:, 4]
         ax = s[:, 0] - self.a * np.cos(psi)
         ay = s[:, 1] - self.a * np.sin(psi)
-        dx, dy = self.axle_goal[:, 0] - ax, self.axle_goal[:, 1] - ay
+        if self.via is None:
+            direct = self._plan_cost(ax, ay, psi, self.axle_goal[:, 0], self.axle_goal[:, 1],
+                                     0.0)
+            via = self._plan_cost(ax, ay, psi, self.goal[:, 0], self.goal[:, 1],
+                                  float(np.max(self.a)))
+            self.via = via < direct
+        phase = self.phase.copy()
+        # The axle's target: the offset goal (via it, until backing off) or the axle goal.
+        on_goal = self.via & (phase != Phase.BACK) & (phase != Phase.DONE)
+        target = np.where(on_goal[:, None], self.goal[:, :2], self.axle_goal)
+        dx, dy = target[:, 0] - ax, target[:, 1] - ay
         dist = np.hypot(dx, dy)
         along = dx * np.cos(psi) + dy * np.sin(psi)
         bearing = np.arctan2(dy, dx)
@@ -111,7 +147,6 @@ class PostureController:
         to_final = wrap_angle(self.goal[:, 2] - psi)
         still_v, still_w = 0.01, np.deg2rad(2.0)
 
-        phase = self.phase.copy()
         # Transitions; several may happen in one sample (e.g. already at the goal).
         turning = phase == Phase.TURN
         phase[turning & (dist <= self.pos_tol)] = Phase.ALIGN
@@ -123,9 +158,23 @@ class PostureController:
         arrived = driving & (np.abs(along) <= self.pos_tol) & (np.abs(u) < still_v)
         phase[arrived] = Phase.ALIGN
         aligning = phase == Phase.ALIGN
-        phase[aligning & (dist > 3.0 * self.pos_tol)] = Phase.TURN
-        phase[aligning & (dist <= 3.0 * self.pos_tol) & (np.abs(to_final) <= self.psi_tol)
-              & (np.abs(w) < still_w) & (np.abs(u) < still_v)] = Phase.DONE
+        drifted = aligning & (dist > 3.0 * self.pos_tol)
+        phase[drifted] = Phase.TURN
+        self.via = self.via & ~drifted
+        aligned = (aligning & (dist <= 3.0 * self.pos_tol) & (np.abs(to_final) <= self.psi_tol)
+                   & (np.abs(w) < still_w) & (np.abs(u) < still_v))
+        phase[aligned & self.via] = Phase.BACK
+        phase[aligned & ~self.via] = Phase.DONE
+        # Backing off by a along the final heading: the axle goal lies straight behind.
+        bx, by = self.axle_goal[:, 0] - ax, self.axle_goal[:, 1] - ay
+        back_along = bx * np.cos(psi) + by * np.sin(psi)
+        back_dist = np.hypot(bx, by)
+        backing = phase == Phase.BACK
+        stray = backing & (np.abs(back_along) <= self.pos_tol) & (back_dist > 3.0 * self.pos_tol)
+        phase[stray] = Phase.TURN  # pushed off the line: the direct plan from here
+        self.via = self.via & ~stray
+        phase[backing & ~stray & (np.abs(back_along) <= self.pos_tol) & (np.abs(u) < still_v)
+              & (np.abs(to_final) <= self.psi_tol)] = Phase.DONE
         self.phase = phase
 
         ud = np.zeros(len(phase))
@@ -139,8 +188,14 @@ class PostureController:
         wd[far] = self.k_psi * steer[far]
         align = phase == Phase.ALIGN
         wd[align] = self.k_psi * to_final[align]
-        # Hold the axle on the goal along the heading while turning (rotation leaves it).
+        # Hold the axle on its target along the heading while turning (rotation leaves it).
         ud[align] = self.k_pos * along[align]
+        back = phase == Phase.BACK
+        ud[back] = self.k_pos * back_along[back]
+        wd[back] = self.k_psi * to_final[back]
+        hold = phase == Phase.DONE
+        ud[hold] = self.k_pos * back_along[hold]
+        wd[hold] = self.k_psi * to_final[hold]
         ud = np.clip(ud, -self.v_max, self.v_max)
         wd = np.clip(wd, -self.w_max, self.w_max)
         done = phase == Phase.DONE

@@ -18,6 +18,7 @@ from p3dx.control.mission import (
     load_mission,
     parse_mission,
     steady_mask,
+    steady_windows,
 )
 from p3dx.paths import fixture
 
@@ -61,10 +62,33 @@ def test_events_and_steady_state_window() -> None:
     t = np.arange(0, 45, 0.1)
     moving = np.asarray(m.reference.sample(t).moving)
     mask = steady_mask(m, t, moving)
-    # From min(15 s, first event - 7 s) = 9.7 s until the stop.
-    assert not mask[t < 9.65].any()
-    assert mask[(t > 9.75) & (t < 16.6)].all()
+    # From the start-up's 15 s until the stop.
+    assert not mask[t < 14.95].any()
+    assert mask[(t > 14.95) & (t < 16.6)].all()
     assert not mask[t > 16.8].any()
+
+
+def test_steady_windows_run_between_transitions() -> None:
+    # A blend of 4 s at 20 s, a stop at 30 s, a start again at 35 s.
+    data = base()
+    data["duration_s"] = 60
+    data["reference"]["segments"] = [{"line": {"speed_mps": 0.3, "duration_s": 30}},
+                                     {"hold": {"duration_s": 5}},
+                                     {"line": {"speed_mps": 0.3, "duration_s": 25}}]
+    data["formation"] = data["formation"][:2]
+    m = parse_mission(data)
+    t = np.round(np.arange(0, 60, 0.1), 6)
+    windows, mask, fallback = steady_windows(m, t, np.asarray(m.reference.sample(t).moving))
+    assert not fallback
+    spans = [(w.t_start_s, w.t_end_s) for w in windows]
+    # start-up to the change; 3 s after the blend's end to the stop; 5 s after the start on
+    assert spans == [(15.0, pytest.approx(19.9)), (27.0, pytest.approx(29.9)),
+                     (40.0, pytest.approx(59.9))]
+    assert mask.sum() == sum(w.last - w.first + 1 for w in windows)
+    # A run too short for any interval: the moving samples of its second half.
+    short = t[t < 10]
+    windows, _, fallback = steady_windows(m, short, np.ones(len(short), bool))
+    assert fallback and windows[0].t_start_s == pytest.approx(5.0)
 
 
 @pytest.mark.parametrize(

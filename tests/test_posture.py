@@ -114,3 +114,29 @@ def test_bad_goal_is_an_error():
         PostureController([1.0, 2.0], A_PAPER)
     with pytest.raises(ValueError, match="v_max"):
         PostureController([1.0, 2.0, 0.0], A_PAPER, v_max=0.0)
+
+
+@pytest.mark.parametrize("corner_deg", [45.0, 90.0, -90.0, 135.0])
+def test_a_corner_turns_by_its_angle_only(corner_deg):
+    # On its goal with a new heading (a polyline's corner): the direct plan would turn to the
+    # chord between the two axle goals first, 180 deg in all whatever the corner. Via the
+    # goal the axle drives on to the corner, turns by the corner's angle there, backs off a.
+    goal = np.array([3.0, 3.0, math.radians(45.0 + corner_deg)])
+    s = np.array([3.0, 3.0, math.radians(45.0), 0.3, 0.0])  # arriving at 0.3 m/s
+    pc = PostureController(goal, A_PAPER, w_max=math.radians(100))  # MissionController's
+    headings = [s[2]]
+    done_at = None
+    for k in range(200):
+        cmd = pc.step(s)
+        if cmd.done and done_at is None:
+            done_at = k
+        uc, wc = dynamic.dynamic_control(s, cmd.ud, cmd.wd, THETA_PAPER, T0, 0.8, 0.8)
+        s = model.step(s, np.array([uc, wc]), THETA_PAPER * 1.2, A_PAPER, T0)
+        headings.append(s[2])
+    assert bool(pc.via[0])
+    turned = np.sum(np.abs(np.diff(np.unwrap(headings))))
+    assert turned < math.radians(abs(corner_deg)) * 1.15 + math.radians(3)
+    # well within the 1.5 s pause and 6.75 s turn at 20 deg/s
+    assert done_at is not None and done_at * T0 < 6.5, done_at * T0
+    pos, ang = pose_error(s, goal)
+    assert pos <= 0.01 and ang <= math.radians(1)

@@ -227,3 +227,90 @@ def test_a_period_the_sip_cycle_cannot_give_is_refused(tmp_path) -> None:
     assert out.returncode == 2, out
     assert "t0_s" in out.stderr and "0.1, 0.2, 0.3" in out.stderr and "0.15" in out.stderr
     assert "Traceback" not in out.stderr
+
+
+ZIGZAG = """
+name: zigzag
+description: "zigzag with 90 deg corners: 1.5 s pause and a 6.75 s turn at 20 deg/s at each"
+duration_s: 90
+robots:
+  - {name: r1, start: {x_m: 0.0, y_m: 0.0, yaw_deg: 45}}
+  - {name: r2, start: {x_m: -1.0, y_m: 0.0, yaw_deg: 45}}
+  - {name: r3, start: {x_m: 0.0, y_m: -1.0, yaw_deg: 45}}
+reference:
+  start: {x_m: 0.0, y_m: 0.0, heading_deg: 45}
+  segments:
+    - polyline: {points_m: [[0, 0], [3, 3], [6, 0], [9, 3], [12, 0]], speed_mps: 0.3,
+                 pause_s: 1.5, turn_rate_dps: 20}
+    - hold: {duration_s: 8}
+formation:
+  - t_s: 0
+    shape: {triangle: {l2_m: 1.0, l3_m: 1.0, theta_f_deg: 60}}
+"""
+
+
+def _run_text(tmp_path, text: str, **extra) -> tuple[dict, object, object]:
+    path = tmp_path / "mission.yaml"
+    path.write_text(text)
+    args = args_for("exp-line", **extra)
+    args.mission = str(path)
+    mission = run_tool.resolve_mission(args)
+    result, _ = run_tool.execute(mission, args, progress=False)
+    return mission_metrics(mission, result.record, result.names), mission, result.record
+
+
+@pytest.mark.parametrize("robust", [False, True])
+def test_zigzag_corners_turn_the_short_way_and_are_reached_in_the_stop(tmp_path,
+                                                                       robust: bool) -> None:
+    # Issue 10.3: the leader's turn-drive-turn once took ~8 s per corner and first turned the
+    # long way round (180 deg for a 90 deg corner): robust hold error 127 mm. Now it drives on
+    # to the corner, turns there by the corner's angle and backs off by a.
+    import numpy as np
+
+    from p3dx.control.metrics import _hold_blocks
+
+    m, _, rec = _run_text(tmp_path, ZIGZAG, robust=robust)
+    assert m["hold_max_mm"] < 15.0, m
+    assert m["hold_heading_max_deg"] < 2.0, m
+    assert m["ss_max_mm"] < (40.0 if robust else 5.0), m
+    corners = [(a, b) for a, b in _hold_blocks(rec.moving) if a > 0 and b < len(rec.t)]
+    assert len(corners) == 3
+    for a, b in corners:
+        turned = np.sum(np.abs(np.diff(np.unwrap(rec.psi[a:b + 1, 0]))))
+        assert turned < np.radians(90) * 1.25, (rec.t[a], np.degrees(turned))
+
+
+SHAPE_EVERY_8_S = """
+name: shapes-every-8-s
+description: "line at 0.3 m/s, a formation change every 8 s"
+duration_s: 56
+robots:
+  - {name: r1, start: {x_m: 0.0, y_m: 0.0, yaw_deg: 0}}
+  - {name: r2, start: {x_m: -1.0, y_m: 0.0, yaw_deg: 0}}
+  - {name: r3, start: {x_m: -2.0, y_m: 0.0, yaw_deg: 0}}
+reference:
+  start: {x_m: 0.0, y_m: 0.0, heading_deg: 0}
+  segments:
+    - line: {speed_mps: 0.3, duration_s: 56}
+formation:
+  - {t_s: 0, shape: {column: {spacing_m: 1.0}}}
+  - {t_s: 8, shape: {line_abreast: {spacing_m: 1.0}}}
+  - {t_s: 16, shape: {wedge: {spacing_m: 1.0, opening_deg: 90}}}
+  - {t_s: 24, shape: {column: {spacing_m: 0.8}}}
+  - {t_s: 32, shape: {line_abreast: {spacing_m: 1.2}}}
+  - {t_s: 40, shape: {wedge: {spacing_m: 1.0, opening_deg: 60}}}
+  - {t_s: 48, shape: {column: {spacing_m: 1.0}}}
+"""
+
+
+def test_a_shape_change_every_8_s_is_measured_between_the_blends(tmp_path) -> None:
+    # Issue 10.5: the steady window once began at min(15 s, first event - 7 s) = 1 s: the
+    # figure was start-up and no interval after a blend was ever measured.
+    m, mission, _ = _run_text(tmp_path, SHAPE_EVERY_8_S)
+    starts = [round(w["t_start_s"], 1) for w in m["steady_intervals"]]
+    # Each blend is 4 s, then 3 s to settle: from t_s + 7 s to the next change.
+    assert starts == [15.0, 23.0, 31.0, 39.0, 47.0, 55.0]
+    assert all(w["t_end_s"] < w["t_start_s"] + 1.0 for w in m["steady_intervals"])
+    assert not m["steady_fallback"]
+    assert m["ss_max_mm"] < 5.0, m
+    assert m["worst_interval"]["ss_max_mm"] == m["ss_max_mm"]
