@@ -39,6 +39,23 @@ def _here(d, name: str) -> None:
     sip(d, time.time() - 0.02, *MISSION.robots[ROBOTS.index(name)].start)
 
 
+def test_a_leader_has_left_only_when_off_the_mission_for_half_a_second() -> None:
+    from p3dx.fleet.restarts import LeaderPresence
+
+    p = LeaderPresence()
+    # Never seen on it, mission not a second old: its worker may still be building it.
+    assert not any(p.off_mission(t, 0.9) for t in (0.0, 0.6, 5.0))
+    p = LeaderPresence()
+    p.on_mission()
+    assert not p.off_mission(10.0, 3.0) and not p.off_mission(10.4, 3.4)
+    p.on_mission()  # a state on the mission in between: a stray state, not a restart
+    assert not p.off_mission(10.6, 3.6) and not p.off_mission(11.0, 4.0)
+    assert p.off_mission(11.1, 4.1)
+    # never seen on it, but the mission is past the time by which it would have joined
+    p = LeaderPresence()
+    assert not p.off_mission(0.0, 1.0) and p.off_mission(0.5, 1.5)
+
+
 def test_a_follower_whose_leader_came_back_without_the_mission_stops_for_good() -> None:
     d, fake, bus = make_daemon("r2")
     try:

@@ -8,7 +8,8 @@ follower the decentralised formation law on its own state and the leader's state
 its SIP time. The network supplies only leader states and mission control: the commands are
 this daemon's own, clamped to the robot's limits (and the config's). SIGTERM or SIGINT stops
 the robot and closes the link (stop, ENABLE 0, CLOSE). Everything is logged to MCAP if the
-config names a log.
+config names a log. The missions part (the worker thread that builds and installs them) is
+`p3dx.tools.daemon_missions`; what a restart during a mission means, `p3dx.fleet.restarts`.
 """
 
 from __future__ import annotations
@@ -23,11 +24,11 @@ import threading
 import time
 from collections import OrderedDict
 from collections.abc import Callable
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from p3dx.tools.cli import ToolError, ToolFailure
+from p3dx.tools.daemon_missions import FollowedLeader, MissionWorker
 
 log = logging.getLogger("p3dx.daemon")
 
@@ -40,11 +41,6 @@ _ROBOT_FAULTS = ("lost", "motors-off", "stalled", "estop")
 _ENABLE_GRACE_S = 0.5
 #: how many cancelled mission ids a daemon remembers (re-sent copies of their starts refused)
 _MAX_CANCELLED = 256
-#: a leader seen off its followers' mission this long has left it (restarted): long enough
-#: for its restarted daemon to hear, from the followers' states, what it left (s)
-_LEADER_LEFT_S = 0.5
-#: how long a peer's state saying "mission M runs, with this robot" is news (s)
-_OUTSIDE_FRESH_S = 1.0
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -66,18 +62,7 @@ def log_path(template: str, robot: str, now: float | None = None) -> str:
     return template.replace("{robot}", robot).replace("{time}", stamp)
 
 
-@dataclass
-class _Leader:
-    name: str
-    tracker: Any
-    subs: list[Any]
-    #: its state was seen on this mission (a state off it after that: it left, restarted)
-    seen_on_mission: bool = False
-    #: monotonic time of the first state off this mission in a row (None: on it)
-    off_since: float | None = None
-
-
-class Daemon:
+class Daemon(MissionWorker):
     """The robot, the bus and the role, wired together (see the module doc).
 
     Threads: the robot's reader thread runs `on_sip` (the control step and the state
@@ -113,7 +98,7 @@ class Daemon:
         # controllers are still being built, and over copies of it re-sent later.
         self._pending: dict[str, str] = {}
         self._cancelled: OrderedDict[str, str] = OrderedDict()
-        self.leader: _Leader | None = None
+        self.leader: FollowedLeader | None = None
         self.last_cmd = (0.0, 0.0)
         #: why this robot's part of the mission ended on its own (link, motors, stall,
         #: e-stop button); reported in the state's error until the next start
@@ -559,34 +544,24 @@ class Daemon:
         if msg.mission != self.mission_id:
             self._leader_off_mission(leader, msg)
             return
-        leader.seen_on_mission = True
-        leader.off_since = None
+        leader.presence.on_mission()
         if msg.mode not in _RUNNING_MODES:
             if msg.mode in _ROBOT_FAULTS + ("stopped", "done", "idle"):
                 self._leader_cannot_lead(leader, msg.mode, msg.error)
             return
         leader.tracker.update(FL.LeaderSample(msg.t_sip, msg.state, msg.a_m, msg.t, t_rx))
 
-    def _leader_off_mission(self, leader: _Leader, msg: Any) -> None:
-        """The leader's state is not on this mission. Before it installed the mission (its
-        worker is still building it) that is normal; after it was on it, or once the start
-        is past (a start arrives at least 0.2 s ahead and is refused 0.5 s late), the
-        leader's daemon left the mission: it restarted (a restarted daemon never rejoins:
-        its odometry restarted with its robot link). This follower's part ends, stopped,
-        saying why: nothing can resume it. Held for `_LEADER_LEFT_S` first, so that the
-        restarted leader hears from this follower's states what it left."""
-        now = time.monotonic()
+    def _leader_off_mission(self, leader: FollowedLeader, msg: Any) -> None:
+        """The leader's state is not on this mission: once it has left it (restarted, see
+        `p3dx.fleet.restarts`), this follower's part ends, stopped, saying why: nothing can
+        resume it (a restarted daemon never rejoins)."""
         with self._lock:
             role = self.role
             if role is None or role.is_leader or self.estopped or self.leader is not leader:
                 return
             if msg.mission is not None and msg.mission in self._pending:
                 return  # a newer mission is being installed here too: it replaces this one
-            if not leader.seen_on_mission and time.time() < role.start_t + 1.0:
-                return
-            if leader.off_since is None:
-                leader.off_since = now
-            if now - leader.off_since < _LEADER_LEFT_S:
+            if not leader.presence.off_mission(time.monotonic(), time.time() - role.start_t):
                 return
             where = f"on mission {msg.mission}" if msg.mission else "on no mission"
             why = (f"leader {leader.name} left the mission (its daemon is {where}, "
@@ -607,44 +582,37 @@ class Daemon:
         its start): said in this robot's state and once as an event, while it lasts. Bad
         states are dropped uncounted here (the follower that uses them counts them)."""
         from p3dx import fleet as FL
+        from p3dx.fleet.restarts import outside_notice
 
         if self.role is not None:
             return
         try:
             msg = FL.decode(payload, FL.MAX_STATE_BYTES)
-            if not isinstance(msg, FL.StateMsg) or msg.sender != FL.robot_of_key(key) \
-                    or msg.sender == self.name:
+            if not isinstance(msg, FL.StateMsg) or msg.sender != FL.robot_of_key(key):
                 return
             FL.authorize(self.cfg.bus.security, msg)
             FL.check_fresh(msg, t_rx, max_skew_s=self.cfg.max_clock_skew_s, max_age_s=2.0)
         except FL.MessageError:
             return
-        mid = msg.mission
-        if mid is None or not msg.robots or self.name not in msg.robots \
-                or msg.mode not in ("track", "posture", "leader-lost") \
-                or msg.t_s is None or msg.t_s < 1.0:
-            return
         with self._lock:
-            if self.role is not None or mid == self.mission_id or mid in self._pending \
-                    or mid in self._cancelled:
+            known = {self.mission_id, *self._pending, *self._cancelled}
+            text = None if self.role is not None else outside_notice(msg, self.name, known)
+            if text is None:
                 return
-            news = self.outside is None or self.outside[0] != mid
-            what, then = ("waits for this robot, its leader", "its followers stop") \
-                if msg.robots[0] == self.name else ("runs without this robot", "the others go on")
-            text = (f"mission {mid} (robots {', '.join(msg.robots)}) {what}: this daemon is not "
-                    f"on it (restarted during it?) and never joins a running mission; {then}; "
-                    "start a new mission")
-            self.outside = (mid, text, time.monotonic())
+            news = self.outside is None or self.outside[0] != msg.mission
+            self.outside = (msg.mission, text, time.monotonic())
         if news:
             self.event("warning", text)
 
     def _outside_text(self) -> str | None:
+        from p3dx.fleet.restarts import OUTSIDE_FRESH_S
+
         out = self.outside
-        if out is None or time.monotonic() - out[2] > _OUTSIDE_FRESH_S:
+        if out is None or time.monotonic() - out[2] > OUTSIDE_FRESH_S:
             return None
         return out[1]
 
-    def _leader_cannot_lead(self, leader: _Leader, mode: str, error: str | None) -> None:
+    def _leader_cannot_lead(self, leader: FollowedLeader, mode: str, error: str | None) -> None:
         """The leader says it is not running the mission (its link dropped, its motors are
         off, it stalled or is e-stopped …): stop now, as for a leader gone."""
         first = leader.tracker.invalidate()
@@ -671,186 +639,6 @@ class Daemon:
                 self.robot.stop()
                 self.last_cmd = (0.0, 0.0)
         self.event("warning", f"leader {robot}: liveliness token gone")
-
-    # -- missions (worker thread) -----------------------------------------------------------
-
-    def drain(self) -> None:
-        """Wait until the worker has handled everything queued (tests)."""
-        self._work.join()
-
-    def _run_worker(self) -> None:
-        while True:
-            item = self._work.get()
-            if item is None:
-                self._work.task_done()
-                return
-            kind, arg = item
-            try:
-                if kind == "start":
-                    try:
-                        self._start_mission(*arg)
-                    finally:
-                        with self._lock:
-                            self._pending.pop(arg[0].id, None)
-                elif kind == "formation":
-                    self._change_formation(*arg)
-            except Exception as exc:  # noqa: BLE001 - report, keep serving
-                log.exception("%s failed", kind)
-                self.event("error", f"{kind} failed: {exc}")
-            finally:
-                self._work.task_done()
-
-    def _start_mission(self, msg: Any, ref: str) -> None:
-        from p3dx import fleet as FL
-        from p3dx.control.mission import MissionError
-
-        now = time.time()
-        if msg.id == self.mission_id and self.role is not None:
-            self.event("info", f"mission {msg.id}: already running", ref)
-            return
-        if msg.start_t < now - 0.5:
-            self._refuse(f"mission {msg.id}: start time passed {now - msg.start_t:.1f} s ago",
-                         ref)
-            return
-        if msg.start_t > now + self.cfg.max_start_ahead_s:
-            self._refuse(f"mission {msg.id}: start more than {self.cfg.max_start_ahead_s:g} s "
-                         "ahead", ref)
-            return
-        source = f"mission {msg.id} from {msg.sender}"
-        try:
-            data = FL.mission_data(msg.mission_yaml, source)
-            mission = FL.mission_from_text(msg.mission_yaml, source,
-                                           max_duration_s=self.cfg.max_mission_s)
-        except MissionError as exc:
-            self._refuse(f"rejected: {exc}", ref)
-            return
-        names = [r.name for r in mission.robots]
-        if self.name not in names:
-            with self._lock:
-                cancelled = self._taken_back(msg.id)
-                if not cancelled:
-                    self.mission_id = msg.id
-                    self.mission_robots = None
-                    self.mode = "idle"
-            if cancelled:
-                self._refuse_cancelled(msg.id, ref)
-            else:
-                self.event("info", f"mission {msg.id}: this robot is not in it; idle", ref)
-            return
-        index = names.index(self.name)
-        robot = self.robot
-        last = self._last_sip_wall or now
-        phase = (last - msg.start_t) % mission.t0_s
-        # The controllers are built here, outside the lock: an e-stop or a stop arriving
-        # meanwhile acts at once, and cancels this start (checked below, under the lock).
-        role = FL.FormationRole(
-            mission, index, start_t=msg.start_t, phase_s=phase, theta=robot.params.theta,
-            a=self._a, v_max=self.v_max, w_max=self.w_max, accel=self.accel, mission_id=msg.id)
-        self._follow(None if index == 0 else names[0], mission)
-        with self._lock:
-            cancelled = self._taken_back(msg.id)
-            replaced = None if cancelled else self.mission_id if self.role is not None else None
-        if cancelled:
-            self._refuse_cancelled(msg.id, ref)
-            return
-        if replaced is not None:  # a new mission replaces whatever runs
-            self.stop(f"new mission {msg.id}", cancel=False)
-        with self._lock:
-            if self._taken_back(msg.id):  # cancelled while the old mission was stopped
-                cancelled = True
-            else:
-                self._install(role, msg.id, data, mission, index, robot)
-        if cancelled:
-            self._refuse_cancelled(msg.id, ref)
-            return
-        if self.ros2 is not None:  # off the lock: the control step does not wait for it
-            self.ros2.mission_started(mission, msg.start_t)
-        what = "leader" if index == 0 else f"follower {index} of {names[0]}"
-        self.event("info", f"mission {msg.id} ({mission.name}, {mission.duration_s:g} s): "
-                           f"{what}; starts in {msg.start_t - time.time():.2f} s", ref)
-
-    def _install(self, role: Any, mission_id: str, data: Any, mission: Any, index: int,
-                 robot: Any) -> None:
-        """Make ``role`` the running mission (lock held: nothing else commands meanwhile)."""
-        from p3dx.fleet_run import axle_start
-
-        if self.cfg.pose is None:
-            # No fleet frame of its own: the robot stands at its start in this mission.
-            robot.reset_odometry(axle_start(mission.robots[index].start, self._a))
-        robot.enable_motors()
-        self._installed_mono = time.monotonic()
-        self.fault = None
-        self.outside = None
-        self.counters.clear_error()  # a new mission starts with no error of the last one
-        self.role = role
-        self.mission_id = mission_id
-        self.mission_robots = tuple(r.name for r in mission.robots)
-        self.mission_data = data
-        self.estopped = False
-        self.mode = "waiting"
-        self.last_k = None
-        self.last_err = None
-        # What the log holds from here on, until its /mission/end (one clock: the wall's;
-        # start_t is the wall time of the mission's t_s = 0).
-        self._log("/mission/info", time.time(), {
-            "robot": self.name, "mission": mission_id, "name": mission.name,
-            "description": mission.description, "source": str(mission.source),
-            "duration_s": mission.duration_s, "t0_s": mission.t0_s,
-            "robots": [r.name for r in mission.robots], "index": index,
-            "start_t": role.start_t}, "p3dx.Mission")
-
-    def _taken_back(self, mission_id: str) -> bool:
-        """Whether an e-stop or stop received after this start cancelled it (lock held);
-        the start is no longer in flight either way."""
-        self._pending.pop(mission_id, None)
-        return mission_id in self._cancelled
-
-    def _refuse_cancelled(self, mission_id: str, ref: str) -> None:
-        what = self._cancelled.get(mission_id, "stop")
-        self._refuse(f"mission {mission_id}: cancelled by the {what} received after its start; "
-                     "not started", ref)
-
-    def _follow(self, leader: str | None, mission: Any) -> None:
-        from p3dx import fleet as FL
-
-        old, self.leader = self.leader, None
-        if old is not None:
-            for sub in old.subs:
-                self.bus.unsubscribe(sub)
-        if leader is None:
-            return
-        tracker = FL.LeaderTracker(self.cfg.leader_timeout_cycles * mission.t0_s)
-        self.leader = _Leader(leader, tracker, [])
-        self.leader.subs.append(self.bus.subscribe(FL.state_key(self.cfg.fleet, leader),
-                                                   self._on_leader_state))
-        self.leader.subs.append(self.bus.watch_alive(leader, self._on_leader_alive))
-
-    def _change_formation(self, msg: Any, ref: str) -> None:
-        from p3dx import fleet as FL
-        from p3dx.control.mission import MissionError
-
-        role = self.role
-        if role is None or msg.id != self.mission_id:
-            self.event("info", f"formation change for mission {msg.id}: not running it", ref)
-            return
-        now_s = time.time() - role.start_t
-        if msg.t_s < now_s:
-            self._refuse(f"formation change at t = {msg.t_s:g} s: mission time is already "
-                         f"{now_s:.1f} s", ref)
-            return
-        try:
-            data, mission = FL.apply_formation_change(self.mission_data, msg,
-                                                      f"formation change from {msg.sender}")
-        except MissionError as exc:
-            self._refuse(str(exc), ref)
-            return
-        with self._lock:
-            if self.role is role:
-                role.change_formation(mission)
-                self.mission_data = data
-        self.event("info", f"formation change at t = {msg.t_s:g} s (blend {msg.blend_s:g} s)",
-                   ref)
-
 
 def run(args: argparse.Namespace) -> int:
     from p3dx.tools.extras import require
