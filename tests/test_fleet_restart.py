@@ -221,9 +221,6 @@ def test_daemons_killed_and_restarted_during_a_mission(tmp_path: Path) -> None:
         # --- the leader's daemon killed: its followers stop at once and wait
         t_kill = h.signal("r1", signal.SIGKILL)
         assert _wait(lambda: last("r2").mode == "leader-lost", 2.0), last("r2")
-        status = h.cli("status", "--once")
-        assert "leader r1 not seen (daemon stopped or unreachable): its followers stop" \
-            in status.stdout, status.stdout
         # --- back, without the mission: the follower's part ends, saying why
         h.restart("r1")
         t_restart = time.time()
@@ -246,7 +243,10 @@ def test_daemons_killed_and_restarted_during_a_mission(tmp_path: Path) -> None:
                 from None
         assert watch.returncode == 1, out
         assert "start: accepted by r1, r2, r3" in out
-        assert f"r3 left mission {mid} (its daemon restarted? idle" in out  # in the header
+        # in the header of the watch's table, while it lasted
+        assert f"r3 left mission {mid} (its daemon restarted? idle" in out
+        assert "leader r1 gone (daemon stopped or unreachable): its followers stop until it " \
+            "is back" in out
         assert "\x1b" not in out  # not a terminal: plain lines
         assert re.search(r"not done: r1, r2, r3 \(leader r1 left mission .*its followers stop",
                          out), out[-3000:]
