@@ -51,3 +51,24 @@ def check_output(path: str | Path, option: str) -> None:
 def bundled_missions() -> list[str]:
     """Names of the bundled missions (``p3dx run NAME``)."""
     return sorted(p.stem for p in fixture("missions").glob("*.yaml"))
+
+
+def mission_file(given: str) -> Path:
+    """The mission file ``given`` names: a path, else the bundled mission of that name. Neither:
+    InputError with the closest bundled names (a typo such as ``sim-circel`` is the usual
+    cause) and how to list them all."""
+    import difflib
+
+    from p3dx.errors import InputError
+
+    path = Path(given)
+    if path.exists():
+        return path
+    bundled = fixture("missions", given if given.endswith(".yaml") else given + ".yaml")
+    if bundled.exists():
+        return bundled
+    close = difflib.get_close_matches(path.name.removesuffix(".yaml"), bundled_missions(),
+                                      n=3, cutoff=0.5)
+    hint = f"; did you mean {' or '.join(close)}?" if close else ""
+    raise InputError(f"{given}: no such mission file, and no bundled mission of that name{hint} "
+                     f"(p3dx run --list shows the bundled missions)")

@@ -54,10 +54,12 @@ def test_a_misspelt_required_key_is_named_with_the_key_it_should_be(
 
 def test_a_misspelt_bundled_mission_suggests_names_and_the_list(
         capsys: pytest.CaptureFixture[str]) -> None:
-    rc, err = _rc_err(capsys, ["run", "sim-circel"])
-    assert rc == 2
-    assert "sim-circel: no such mission file" in err and "did you mean sim-circle" in err
-    assert "p3dx run --list" in err
+    for argv in (["run", "sim-circel"], ["check", "sim-circel"],
+                 ["fleet", "start", "sim-circel"]):  # every command that takes a mission name
+        rc, err = _rc_err(capsys, argv)
+        assert rc == 2, (argv, err)
+        assert "sim-circel: no such mission file" in err and "did you mean sim-circle" in err
+        assert "p3dx run --list" in err
     assert cli.main(["run", "--list"]) == 0
     listed = capsys.readouterr().out.split("\n")
     assert [line.split()[0] for line in listed if line] == sorted(

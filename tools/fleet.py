@@ -574,15 +574,11 @@ def _formation(args: argparse.Namespace, w: Watcher, sender: str) -> int:
 
 
 def mission_path(name: str) -> Path:
-    """A mission file, or the bundled mission of that name (as `p3dx run` takes them)."""
-    from p3dx.paths import fixture
+    """A mission file, or the bundled mission of that name (as `p3dx run` takes them); neither:
+    InputError with the closest bundled names."""
+    from p3dx.paths import mission_file
 
-    path = Path(name)
-    if not path.exists():
-        alt = fixture("missions", name if name.endswith(".yaml") else name + ".yaml")
-        if alt.exists():
-            return alt
-    return path
+    return mission_file(name)
 
 
 def _start(args: argparse.Namespace) -> int:

@@ -27,7 +27,7 @@ from typing import Any
 import numpy as np
 
 from p3dx.control.mission import Mission, MissionError, load_mission, mission_metrics
-from p3dx.paths import fixture
+from p3dx.paths import fixture, mission_file
 from p3dx.tools.cli import ToolError, ToolFailure
 from p3dx.urls import UrlError, check_url
 
@@ -80,14 +80,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def resolve_mission(args: argparse.Namespace) -> Mission:
-    path = Path(args.mission) if args.mission else fixture("missions", DEFAULT_MISSION)
-    if args.mission and not path.exists():
-        alt = fixture("missions", args.mission if args.mission.endswith(".yaml")
-                      else args.mission + ".yaml")
-        if alt.exists():
-            path = alt
-        else:
-            raise ToolError(_no_such_mission(args.mission))
+    path = mission_file(args.mission) if args.mission else fixture("missions", DEFAULT_MISSION)
     try:
         mission = load_mission(path)
     except MissionError as exc:
@@ -103,19 +96,6 @@ def resolve_mission(args: argparse.Namespace) -> Mission:
             raise ToolError(f"--duration: expected seconds > 0, got {args.duration}")
         mission = dataclasses.replace(mission, duration_s=min(args.duration, mission.duration_s))
     return mission
-
-
-def _no_such_mission(given: str) -> str:
-    import difflib
-
-    from p3dx.paths import bundled_missions
-
-    names = bundled_missions()
-    stem = Path(given).name.removesuffix(".yaml")
-    close = difflib.get_close_matches(stem, names, n=3, cutoff=0.5)
-    hint = f"; did you mean {' or '.join(close)}?" if close else ""
-    return (f"{given}: no such mission file, and no bundled mission of that name{hint} "
-            f"(p3dx run --list shows the bundled missions)")
 
 
 def list_missions(out: Any) -> None:
