@@ -94,6 +94,10 @@ def _open_error(url: str, exc: BaseException) -> str:
         return f"{url}: port busy (another program has it open)"
     if "Connection refused" in text:
         return f"{url}: connection refused (nothing listens there)"
+    if code == errno.ENOTTY or "Inappropriate ioctl" in text:
+        return f"{url}: not a serial port (the device takes no serial line settings)"
+    if "Name or service not known" in text or "nodename nor servname" in text:
+        return f"{url}: unknown host (the name does not resolve)"
     return f"{url}: cannot open: {text}"
 
 

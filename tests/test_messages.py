@@ -83,6 +83,11 @@ def test_a_binary_mission_file_is_named(tmp_path: Path,
     ("socket://127.0.0.1:http", "port 'http'"),
     ("socket://:8101", "expected socket://HOST:PORT"),
     ("tcp://127.0.0.1:8101", "unknown URL scheme 'tcp'"),
+    ("socket://127.0.0.1:8101?logging=loud", "logging='loud': expected one of debug, info"),
+    ("socket://127.0.0.1:8101?timeout=2", "unknown option 'timeout' after '?'"),
+    ("rfc2217://127.0.0.1:8101?timeout=-1", "timeout='-1': expected seconds > 0"),
+    (str(Path(__file__)), "is a file, not a serial device"),
+    (str(Path(__file__).parent), "is a folder"),
 ])
 def test_bad_urls_are_refused_before_pyserial(url: str, message: str,
                                               capsys: pytest.CaptureFixture[str]) -> None:
@@ -95,7 +100,8 @@ def test_bad_urls_are_refused_before_pyserial(url: str, message: str,
 
 def test_good_urls_pass() -> None:
     for url in ("/dev/ttyUSB0", "socket://10.0.0.5:8101", "socket://localhost:1",
-                "rfc2217://host:2217", "loop://", "hwgrep://0403:6001"):
+                "rfc2217://host:2217", "loop://", "hwgrep://0403:6001", "/dev/null",
+                "socket://10.0.0.5:8101?logging=debug", "rfc2217://h:1?poll_modem&timeout=3"):
         check_url(url)
 
 
@@ -260,18 +266,20 @@ def test_exit_codes_follow_one_rule(tmp_path: Path, capsys: pytest.CaptureFixtur
         assert err.count("\n") == 1 and err.startswith(f"p3dx {argv[0]}: "), (argv, err)
     # a robot that is not there is a failure while running, whichever command meets it
     gone = f"socket://127.0.0.1:{closed_port}"
+    refused = "connection refused (nothing listens there)"
     failures = [
-        ["info", gone, "--timeout", "2"],
-        ["calibrate", gone, "--timeout", "2", "--log", str(tmp_path / "cal.mcap")],
-        ["check", "sim-circle", "--robot", f"r1={gone}"],
-        ["run", "sim-circle", "--yes", "--duration", "1", "--robot", f"r1={gone}",
-         "--robot", f"r2={gone}", "--robot", f"r3={gone}"],
+        (["info", gone, "--timeout", "2"], refused),
+        (["calibrate", gone, "--timeout", "2", "--log", str(tmp_path / "cal.mcap")], refused),
+        (["check", "sim-circle", "--robot", f"r1={gone}"], refused),
+        (["run", "sim-circle", "--yes", "--duration", "1", "--robot", f"r1={gone}",
+          "--robot", f"r2={gone}", "--robot", f"r3={gone}"], refused),
+        (["info", "/dev/null"], "/dev/null: not a serial port"),
     ]
-    for argv in failures:
+    for argv, words in failures:
         rc, err = _rc_err(capsys, argv)
         assert rc == 1, (argv, rc, err)
         assert err.splitlines()[-1].startswith(f"p3dx {argv[0]}: "), (argv, err)
-        assert "connection refused" in err, (argv, err)
+        assert words in err, (argv, err)
 
 
 # ---- decode
