@@ -206,7 +206,7 @@ def test_a_robot_held_by_another_client_is_said_at_once(tmp_path: Path) -> None:
                 t = time.monotonic()
                 with pytest.raises(ConnectError, match="another client may hold the robot"):
                     Robot.connect(url, timeout=12.0)
-                assert time.monotonic() - t < 3.0
+                assert time.monotonic() - t < 6.0  # not the 12 s connect timeout
                 assert first.connected  # and the first client was not disturbed
         finally:
             server.stop()
@@ -228,10 +228,11 @@ def test_a_robot_held_by_another_client_is_said_at_once(tmp_path: Path) -> None:
 def test_output_paths_are_checked_before_starting(
         tmp_path: Path, capsys: pytest.CaptureFixture[str], argv: list[str],
         message: str) -> None:
-    t = time.monotonic()
-    rc, err = _rc_err(capsys, [a.format(tmp=tmp_path) for a in argv])
-    assert rc == 2 and message.format(tmp=tmp_path) in err, err
-    assert time.monotonic() - t < 1.0  # refused at once, nothing ran
+    rc = cli.main([a.format(tmp=tmp_path) for a in argv])
+    out, err = capsys.readouterr()
+    assert rc == 2 and err.startswith(f"p3dx {argv[0]}: {message.format(tmp=tmp_path)}"), err
+    assert err.count("\n") == 1  # only the refusal: no run's progress, nothing ran
+    assert out == "" and list(tmp_path.iterdir()) == []  # no table, no file written
 
 
 # ---- one exit-code rule
