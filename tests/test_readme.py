@@ -513,5 +513,6 @@ def test_a_failing_command_fails_the_contract(tmp_path: Path) -> None:
         with pytest.raises(pytest.fail.Exception, match=r"(?s)line 7: 'p3dx run sim-circel'.*"
                            r"exit status 2"):
             run.run(7, "p3dx run sim-circel")
-        with pytest.raises(pytest.fail.Exception, match="exit status 1"):
-            run.run(8, "p3dx decode missing.mcap | head -n 3")  # pipefail: the left side counts
+        # pipefail: the left side counts (a missing file is bad input: exit 2, head's is 0)
+        with pytest.raises(pytest.fail.Exception, match="exit status 2"):
+            run.run(8, "p3dx decode missing.mcap | head -n 3")
