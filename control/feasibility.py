@@ -12,7 +12,10 @@ or its live CONFIG packet, and the mission's own command limits) with a margin l
 controller to correct errors.
 
 The leader while the reference is stopped is left out: it is then on its turn-drive-turn
-manoeuvre (control/posture.py), which keeps within its own limits by construction. Rates are
+manoeuvre (control/posture.py), which keeps within its own limits by construction. What the
+stop must give it is time: each stop that counts as a hold (README "Metrics") must last as
+long as the leader needs to reach the stop's pose from the heading it arrives with (the
+manoeuvre's time at its limits, measured: :func:`posture_time`). Rates are
 over one control period (forward differences: a step is the step over T0 it is);
 accelerations count only while the reference moves (a stop or a start is a step the firmware
 ramps at its ceiling, an event excluded from steady state).
@@ -29,6 +32,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from .metrics import HOLD_MIN_SAMPLES, _hold_blocks
 from .mission_control import MissionController
 from .mission_spec import Mission
 
@@ -95,6 +99,11 @@ class Violation:
     unit: str
 
     def message(self) -> str:
+        if self.quantity.startswith("stop"):
+            return (f"{self.robot} at t = {self.t_s:.1f} s: the reference stops for "
+                    f"{self.limit:.3g} s; the leader needs {self.needed:.3g} s to reach the "
+                    "stop's pose (its position and heading, control/posture.py): make the "
+                    "stop longer (a hold, a pause) or end the mission later")
         word = "at least" if self.quantity.startswith("distance") else "at most"
         return (f"{self.robot} at t = {self.t_s:.1f} s: needs a {self.quantity} of "
                 f"{self.needed:.3g} {self.unit}, the limit is {word} {self.limit:.3g} "
@@ -111,7 +120,29 @@ QUANTITIES: tuple[tuple[str, str, str], ...] = (
     ("accel", "forward acceleration", "m/s^2"),
     ("rot_accel", "turn acceleration", "rad/s^2"),
     ("distance", "distance to the nearest robot", "m"),
+    ("stop", "stop to reach its pose in", "s"),
 )
+
+#: The leader's manoeuvre to a pose at a stop (control/posture.py, via the goal: drive on by a,
+#: turn, back off by a, each ending on a proportional approach) takes about this long (s) plus
+#: POSTURE_TURN_FACTOR times the turn at the rate bound; measured from 2 to 180 degrees with
+#: the plant of eq. (1) and theta 20 % off: 4.1-6.8 s.
+POSTURE_BASE_S = 4.5
+POSTURE_TURN_FACTOR = 1.4
+#: A heading change this small (rad) is turned on the spot, without the manoeuvre: the
+#: posture's own tolerance.
+POSTURE_TOLERANCE_RAD = math.radians(0.5)
+#: Without a heading change the leader only stops on its goal (s).
+STOP_ONLY_S = 1.0
+
+
+def posture_time(delta: float, w_max: float) -> float:
+    """Seconds the leader needs at a stop to turn its heading by ``delta`` (rad) with its
+    point back on the goal, turning at ``w_max`` (rad/s)."""
+    delta = abs(delta)
+    if delta <= POSTURE_TOLERANCE_RAD:
+        return STOP_ONLY_S
+    return POSTURE_BASE_S + POSTURE_TURN_FACTOR * delta / w_max
 
 
 @dataclass
@@ -243,10 +274,27 @@ def check_mission(mission: Mission, limits: list[RobotLimits]) -> Feasibility:
             gap[:, j] = np.minimum(gap[:, j], d)
     names = [r.name for r in mission.robots]
     result = Feasibility(mission.name, names, {name: {} for name in names})
+    # Each stop that counts as a hold: the leader's time to its pose against the stop's length.
+    said = {q: text for q, text, _ in QUANTITIES}
+    ref_psi = np.asarray(mission.reference.sample(ts).psi, float)
+    worst_stop = (0.0, 0.0, math.inf)  # (needed, t, lasts): the tightest stop
+    for a_k, b_k in _hold_blocks(moving):
+        if b_k - a_k < HOLD_MIN_SAMPLES or a_k == 0:
+            continue
+        delta = math.remainder(float(ref_psi[b_k - 1] - psi[a_k, 0]), 2 * math.pi)
+        need = posture_time(delta, limits[0].w_max)
+        lasts = (b_k - a_k) * t0
+        if need - lasts > worst_stop[0] - worst_stop[2]:
+            worst_stop = (need, float(ts[a_k]), lasts)
+        if need > lasts:
+            result.violations.append(Violation(float(ts[a_k]), names[0], said["stop"], need,
+                                               lasts, "s"))
     units = {q: unit for q, _, unit in QUANTITIES}
     said = {q: text for q, text, _ in QUANTITIES}
     for i, name in enumerate(names):
         for q in units:
+            if q == "stop":  # the leader's, above
+                continue
             limit = _limit_of(q, limits[i])
             series = gap[:, i] if q == "distance" else values[q][:, i]
             if q == "distance":
@@ -259,5 +307,7 @@ def check_mission(mission: Mission, limits: list[RobotLimits]) -> Feasibility:
             if bad.size:
                 result.violations.append(Violation(float(ts[bad[0]]), name, said[q],
                                                    float(series[bad[0]]), limit, units[q]))
+    if math.isfinite(worst_stop[2]):
+        result.peaks[names[0]]["stop"] = worst_stop
     result.violations.sort(key=lambda v: (v.t_s, v.robot))
     return result

@@ -178,3 +178,42 @@ def test_limits_from_the_live_robots_config_packet() -> None:
     assert {v.robot for v in result.violations} == {"r1"}
     assert result.peaks["r1"]["speed"][2] == pytest.approx(0.9 * 0.25)
     assert result.peaks["r2"]["speed"][2] == pytest.approx(0.9 * 1.2)
+
+
+def _arc_then_stop(duration_s: float) -> dict:
+    # A quarter of a 2.5 m circle at 0.33 m/s (11.9 s), then the reference stands: on the arc
+    # the leader's body heads a/R = 4.6 deg inside the path, so reaching the stop's heading
+    # takes its manoeuvre (drive on by a, turn, back off).
+    data = sim_line()
+    data["duration_s"] = duration_s
+    data["reference"]["segments"] = [{"circle": {"radius_m": 2.5, "speed_mps": 0.33,
+                                                 "turns": 0.25, "direction": "cw"}}]
+    data["formation"] = data["formation"][:1]
+    return data
+
+
+def test_a_stop_too_short_for_the_leaders_pose_is_infeasible(tmp_path) -> None:
+    # Found by tests/test_generalisation.py: half an eight, then 2.9 s until the mission ends;
+    # the leader was still on its manoeuvre at the end, 4 deg off the stop's heading.
+    short = verdict(_arc_then_stop(14.9))
+    assert not short.ok
+    (v,) = short.violations
+    assert v.robot == "r1" and v.quantity.startswith("stop") and v.t_s == pytest.approx(11.9)
+    assert v.limit == pytest.approx(3.0, abs=0.15) and 4.5 < v.needed < 5.0
+    assert "the reference stops for 3" in v.message() and "make the stop longer" in v.message()
+    # Long enough, it passes, and the run meets the hold targets there.
+    data = _arc_then_stop(19.9)
+    assert verdict(data).ok
+    from p3dx.control.mission import mission_metrics
+    from p3dx.tools import run as run_tool
+
+    path = tmp_path / "arc.yaml"
+    path.write_text(yaml.safe_dump(data))
+    import argparse
+
+    args = argparse.Namespace(mission=str(path), robot=[], realtime=False, log=None, plot=None,
+                              json=True, law=None, robust=False, duration=None, params=None)
+    mission = run_tool.resolve_mission(args)
+    result, _ = run_tool.execute(mission, args, progress=False)
+    m = mission_metrics(mission, result.record, result.names)
+    assert m["hold_max_mm"] < 15.0 and m["hold_heading_max_deg"] < 2.0, m
