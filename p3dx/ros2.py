@@ -68,10 +68,10 @@ def domain_id(explicit: int | None, env: Mapping[str, str] = os.environ) -> int:
         try:
             value = int(text)
         except ValueError:
-            raise ValueError(f"ROS_DOMAIN_ID: expected an integer, got {text!r}") from None
+            raise InputError(f"ROS_DOMAIN_ID: expected an integer, got {text!r}") from None
         where = "ROS_DOMAIN_ID"
     if not 0 <= value <= MAX_DOMAIN_ID:
-        raise ValueError(f"{where}: expected a domain id 0..{MAX_DOMAIN_ID}, got {value}")
+        raise InputError(f"{where}: expected a domain id 0..{MAX_DOMAIN_ID}, got {value}")
     return value
 
 

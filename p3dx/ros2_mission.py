@@ -135,24 +135,35 @@ class DaemonBridge:
     the identity: the daemon's odometry runs in the fleet's frame (or from each mission's
     start in it)."""
 
-    def __init__(self, settings: M.Ros2Settings, robot: Any) -> None:
+    def __init__(self, settings: M.Ros2Settings) -> None:
         from p3dx.ros2 import distro_name
 
+        self.settings = settings
+        # The participant first (before the robot is connected): a bad configuration is
+        # reported before anything moves.
         self.context = Ros2Context(settings.domain, distro_name(settings.ros_distro))
-        self.robot_node = RobotNode(self.context, robot, settings.namespace,
-                                    accept_commands=False)
+        self.robot_node: RobotNode | None = None
+        self._path: Any = None
+        self._desired: Any = None
+
+    def attach(self, robot: Any) -> None:
+        """Serve the connected ``robot`` (once)."""
+        ns = self.settings.namespace
+        self.robot_node = RobotNode(self.context, robot, ns, accept_commands=False)
         node = self.robot_node.node
         self._path = node.publisher("/mission/reference", R.Path, _QOS_PATH)
         self._desired = node.publisher("desired", R.PoseStamped, QOS_DEFAULT)
         tf_static = node.publisher("/tf_static", R.TFMessage, QOS_TF_STATIC)
         header = R.Header(stamp=M.stamp(time.time()), frame_id=WORLD_FRAME)
         tf_static.write(M.tf_message([R.TransformStamped(
-            header=header, child_frame_id=M.Frames.for_namespace(settings.namespace).odom,
+            header=header, child_frame_id=M.Frames.for_namespace(ns).odom,
             transform=R.Transform())]))
         self.context.announce()
 
     def mission_started(self, mission: Any, start_wall: float) -> None:
         """A mission was installed: its reference goes out (stamped from its start time)."""
+        if self._path is None:
+            return
         try:
             self._path.write(reference_path(mission.reference, mission.duration_s, start_wall))
         except Exception:  # noqa: BLE001 - the mission runs whether ROS 2 sees it or not
@@ -161,7 +172,7 @@ class DaemonBridge:
     def step(self, mission: Any, k: int | None, xi_d: tuple[float, float] | None) -> None:
         """This robot's desired place at step ``k`` of ``mission`` (the one the step ran: a
         new mission's first steps may come before `mission_started` is called)."""
-        if k is None or xi_d is None:
+        if k is None or xi_d is None or self._desired is None:
             return
         try:
             heading = float(mission.reference.sample(k * mission.t0_s).psi)
@@ -172,5 +183,6 @@ class DaemonBridge:
             log.exception("desired place not published")
 
     def close(self) -> None:
-        self.robot_node.close()
+        if self.robot_node is not None:
+            self.robot_node.close()
         self.context.close()

@@ -10,8 +10,10 @@ QoS are ROS 2's profiles (default: reliable, volatile, keep-last 10; sensor data
 keep-last 5; tf_static: transient-local keep-last 1). DDS refuses to match readers and
 writers whose types differ, so every sample received proves the layout too.
 
-Loopback only: ``fixtures/ros2/loopback.xml`` (interface lo, no multicast, peer 127.0.0.1),
-DDS domain 42 (this project's tests use 40-49).
+Loopback only: ``fixtures/ros2/loopback.xml`` (interface lo, no multicast, peer 127.0.0.1).
+DDS domains are the whole machine's: each test run takes its own block of four by its process
+id (`DOMAIN`), so that two runs at once (two checkouts on one machine) do not see each other's
+robots and peers.
 """
 
 import json
@@ -61,7 +63,9 @@ from p3dx.emulator import RobotSpec, Server, World  # noqa: E402
 from p3dx.firmware import beam_range  # noqa: E402
 from p3dx.params import builtin_params  # noqa: E402
 
-DOMAIN = 42
+# 50, 55, … 225 (+0..+3: the bridge, the mission, the daemon, the wall); ROS's limit is 232.
+# (A fixed domain let a concurrent run's peer readers show up as the mission's.)
+DOMAIN = 50 + 5 * (os.getpid() % 36)
 LOOPBACK = Path(__file__).resolve().parent.parent / "fixtures" / "ros2" / "loopback.xml"
 WALL_X_M = 4.0  # a wall across the robot's path, seen by the front sonars
 PARAMS = builtin_params("p3dx-sh")

@@ -290,18 +290,22 @@ def test_a_bad_cyclonedds_config_is_named_before_the_robot_is_touched(tmp_path) 
     import subprocess
     import sys
 
+    import yaml
+
     missing = (tmp_path / "nowhere.xml").as_uri()
-    env = {"PATH": "/usr/bin:/bin", "CYCLONEDDS_URI": missing}
-    # socket://…:9 would fail to connect: the DDS error must come first
-    got = subprocess.run([sys.executable, "-m", "p3dx", "ros2", "socket://127.0.0.1:9",
-                          "--domain", "41"], capture_output=True, text=True, env=env,
-                         timeout=60)
-    assert got.returncode == 2, got.stderr
-    # (Cyclone prints its own reason first: "can't open configuration file …")
-    last = got.stderr.strip().splitlines()[-1]
-    assert last.startswith(f"p3dx ros2: CYCLONEDDS_URI={missing}: Cyclone DDS could not"), \
-        got.stderr
-    assert "Traceback" not in got.stderr
+    env = {"PATH": "/usr/bin:/bin", "CYCLONEDDS_URI": missing, "ROS_DOMAIN_ID": "41"}
+    config = tmp_path / "r1.yaml"
+    config.write_text(yaml.safe_dump({**_daemon(), "url": "socket://127.0.0.1:9"}))
+    # socket://…:9 would fail to connect (exit 1): the DDS error must come first
+    for command in (["ros2", "socket://127.0.0.1:9"], ["daemon", str(config)]):
+        got = subprocess.run([sys.executable, "-m", "p3dx", *command], capture_output=True,
+                             text=True, env=env, timeout=60)
+        assert got.returncode == 2, got.stderr
+        # (Cyclone prints its own reason first: "can't open configuration file …")
+        last = got.stderr.strip().splitlines()[-1]
+        assert last.startswith(f"p3dx {command[0]}: CYCLONEDDS_URI={missing}: Cyclone DDS "
+                               "could not start on domain 41"), got.stderr
+        assert "Traceback" not in got.stderr
 
 
 def test_bench_ros2_judges_both_latencies_against_2_ms() -> None:
@@ -351,3 +355,20 @@ def test_the_domain_and_distro_follow_ros_2s_environment_unless_given() -> None:
     assert distro_name("Iron", {"ROS_DISTRO": "humble"}) == "iron"
     with pytest.raises(ValueError, match="expected one of foxy, "):
         distro_name("noetic", {})
+
+
+def test_a_daemon_with_a_bad_ros_domain_id_exits_2_before_connecting(tmp_path) -> None:
+    import subprocess
+    import sys
+
+    import yaml
+
+    path = tmp_path / "r1.yaml"
+    path.write_text(yaml.safe_dump({**_daemon(), "url": "socket://127.0.0.1:9"}))
+    for command in (["daemon", str(path)], ["ros2", "socket://127.0.0.1:9"]):
+        got = subprocess.run([sys.executable, "-m", "p3dx", *command], capture_output=True,
+                             text=True, timeout=60,
+                             env={"PATH": "/usr/bin:/bin", "ROS_DOMAIN_ID": "lab"})
+        where = f"{path}: " if command[0] == "daemon" else ""
+        assert (got.returncode, got.stderr) == (
+            2, f"p3dx {command[0]}: {where}ROS_DOMAIN_ID: expected an integer, got 'lab'\n")

@@ -132,6 +132,11 @@ class Daemon(MissionWorker):
             from p3dx.log import LogWriter
 
             self.writer = LogWriter(self._log_file)
+        if getattr(cfg, "ros2", None) is not None:
+            from p3dx.tools.ros2 import daemon_bridge
+
+            # DDS first: a CYCLONEDDS_URI Cyclone refuses is reported before the robot moves
+            self.ros2 = daemon_bridge(cfg.ros2)
         try:
             robot = Robot.connect(cfg.url, params=cfg.params, log=self.writer,
                                   name=self.name, initial_pose=cfg.pose or (0.0, 0.0, 0.0))
@@ -172,7 +177,9 @@ class Daemon(MissionWorker):
         if getattr(cfg, "ros2", None) is not None:
             from p3dx.tools.ros2 import daemon_bridge
 
-            self.ros2 = daemon_bridge(cfg.ros2, robot)
+            if self.ros2 is None:
+                self.ros2 = daemon_bridge(cfg.ros2)
+            self.ros2.attach(robot)
 
     def close(self) -> None:
         """Stop the robot, close the link (stop, ENABLE 0, CLOSE), leave the bus."""

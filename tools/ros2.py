@@ -136,9 +136,10 @@ def mission_fleet(fleet: Any, mission: Any) -> tuple[Any, Any]:
     return Ros2Fleet(fleet, bridge), bridge
 
 
-def daemon_bridge(settings: Any, robot: Any) -> Any:
-    """The daemon's ``ros2:`` section: serve its robot on ROS 2 (no command topics)."""
+def daemon_bridge(settings: Any) -> Any:
+    """The daemon's ``ros2:`` section: its DDS participant, to serve its robot on ROS 2 once
+    connected (`DaemonBridge.attach`; no command topics)."""
     require("cyclonedds", "ros2")
     from p3dx.ros2_mission import DaemonBridge
 
-    return DaemonBridge(settings, robot)
+    return DaemonBridge(settings)

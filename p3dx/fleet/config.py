@@ -238,9 +238,14 @@ def _ros2(d: dict[str, Any], robot: str, source: str) -> Any:
         raise ConfigError(f"{source}: ros2: serving on ROS 2 needs the 'ros2' extra "
                           f"(cyclonedds): pip install 'p3dx-bridge[ros2]'") from None
     try:
-        return parse_ros2_settings(d["ros2"], robot)
+        settings = parse_ros2_settings(d["ros2"], robot)
+        if settings.domain is None:  # ROS_DOMAIN_ID then: checked now, not after connecting
+            from p3dx.ros2 import domain_id
+
+            domain_id(None)
     except ValueError as exc:
         raise ConfigError(f"{source}: {exc}") from None
+    return settings
 
 
 def load_daemon_config(path: str | Path) -> DaemonConfig:
