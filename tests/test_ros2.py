@@ -11,7 +11,7 @@ keep-last 5; tf_static: transient-local keep-last 1). DDS refuses to match reade
 writers whose types differ, so every sample received proves the layout too.
 
 Loopback only: ``fixtures/ros2/loopback.xml`` (interface lo, no multicast, peer 127.0.0.1).
-DDS domains are the whole machine's: each test run takes its own block of four by its process
+DDS domains are the whole machine's: each test run takes its own block of five by its process
 id (`DOMAIN`), so that two runs at once (two checkouts on one machine) do not see each other's
 robots and peers.
 """
@@ -63,7 +63,8 @@ from p3dx.emulator import RobotSpec, Server, World  # noqa: E402
 from p3dx.firmware import beam_range  # noqa: E402
 from p3dx.params import builtin_params  # noqa: E402
 
-# 50, 55, … 225 (+0..+3: the bridge, the mission, the daemon, the wall); ROS's limit is 232.
+# 50, 55, … 225 (+0..+4: the bridge, the mission, the daemon, the wall, read-only); ROS allows
+# up to 232.
 # (A fixed domain let a concurrent run's peer readers show up as the mission's.)
 DOMAIN = 50 + 5 * (os.getpid() % 36)
 LOOPBACK = Path(__file__).resolve().parent.parent / "fixtures" / "ros2" / "loopback.xml"
@@ -289,7 +290,8 @@ TF_STATIC = ros_qos(depth=1, transient_local=True)
 
 
 class Bench:
-    def __init__(self, domain: int = DOMAIN, wall_x_m: float = WALL_X_M) -> None:
+    def __init__(self, domain: int = DOMAIN, wall_x_m: float = WALL_X_M,
+                 options: tuple[str, ...] = ()) -> None:
         self.domain = domain
         self.world = World([RobotSpec(name="r1", battery_v=13.0)],
                            walls=[(wall_x_m, -3.0, wall_x_m, 3.0)])
@@ -302,7 +304,7 @@ class Bench:
         env.pop("ROS_DOMAIN_ID", None)
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "p3dx", "ros2", f"socket://127.0.0.1:{self.port}",
-             "--namespace", "r1", "--domain", str(domain), "--json"],
+             "--namespace", "r1", "--domain", str(domain), "--json", *options],
             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
         assert self.proc.stdout is not None
         line = self.proc.stdout.readline()
@@ -488,7 +490,7 @@ def test_every_topic_has_its_ros_name_type_and_a_qos_ros_readers_match(bench: Be
     assert subs["rt/r1/cmd_vel"].qos[Policy.Reliability] == Policy.Reliability.BestEffort
     assert isinstance(subs["rt/r1/e_stop"].qos[Policy.Reliability], Policy.Reliability.Reliable)
     assert bench.ready == {"ready": True, "namespace": "/r1", "domain": DOMAIN,
-                           "ros_distro": "jazzy", "node": "/r1/p3dx"}
+                           "ros_distro": "jazzy", "node": "/r1/p3dx", "commands": True}
 
 
 def test_odom_tf_battery_and_sonar_carry_the_emulated_robot(bench: Bench) -> None:
@@ -732,6 +734,24 @@ def test_a_wall_shows_on_stall_and_the_front_bumpers(loopback: None) -> None:
         # straight ahead: the middle one of the five front segments (bit 2)
         assert {b.data for b in fronts} <= {0, 0b00100}, [b.data for b in fronts]
         assert not any(b.data for b in take_until(rear_r, 3, 1.0))
+    finally:
+        bench.close()
+
+
+def test_read_only_serves_the_topics_and_takes_no_command(loopback: None) -> None:
+    bench = Bench(domain=DOMAIN + 4, options=("--read-only", "--enable-motors"))
+    try:
+        assert bench.ready["commands"] is False
+        odoms = take_until(bench.reader("rt/r1/odom", Odometry), 3, 5.0)
+        assert len(odoms) >= 3
+        assert bench.fw.motors_enabled  # --enable-motors: it could move, were it told to
+        with Publisher(bench, lambda k: Twist(Vector3(0.3), Vector3(0.0, 0.0, 0.5)), 10.0):
+            time.sleep(1.5)
+            assert bench.true_speed() == (0.0, 0.0)
+        assert bench.fw.stats.commands["VEL"] == 0 and bench.fw.stats.commands["RVEL"] == 0
+        reader = BuiltinDataReader(bench.dp, BuiltinTopicDcpsSubscription)
+        subs = {s.topic_name for s in reader.take(N=256) if s.participant_key != bench.dp.guid}
+        assert not {n for n in subs if n.startswith("rt/")}, subs
     finally:
         bench.close()
 

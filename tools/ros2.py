@@ -2,9 +2,10 @@
 
 Connects with the driver, then serves ``/<ns>/odom``, ``/tf``, ``/tf_static``, ``/<ns>/sonar``,
 ``/<ns>/battery_state``, ``/<ns>/motors_state``, ``/<ns>/front_bumpers``, ``/<ns>/rear_bumpers``,
-``/<ns>/stall`` and takes ``/<ns>/cmd_vel``, ``/<ns>/enable_motors`` and ``/<ns>/e_stop`` until
-Ctrl-C, SIGTERM or ``--duration``; then stops the robot, ENABLE 0, CLOSE. The motors stay off
-until ``--enable-motors`` or an ``enable_motors`` message says otherwise.
+``/<ns>/stall`` and takes ``/<ns>/cmd_vel``, ``/<ns>/enable_motors`` and ``/<ns>/e_stop`` (none
+with ``--read-only``) until Ctrl-C, SIGTERM or ``--duration``; then stops the robot, ENABLE 0,
+CLOSE. The motors stay off until ``--enable-motors`` or an ``enable_motors`` message says
+otherwise.
 """
 
 from __future__ import annotations
@@ -30,6 +31,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "or iron, jazzy, kilted, rolling (default: $ROS_DISTRO, else jazzy)")
     p.add_argument("--params", metavar="FILE",
                    help="robot parameters (YAML or ARIA .p); default: by the SYNC2 subtype")
+    p.add_argument("--read-only", action="store_true",
+                   help="publish the robot's topics but take no command from the network "
+                        "(no cmd_vel, enable_motors or e_stop subscription)")
     p.add_argument("--enable-motors", action="store_true",
                    help="enable the motors at start (default: off until enable_motors true)")
     p.add_argument("--duration", type=float, default=None, metavar="S",
@@ -82,17 +86,22 @@ def run(args: argparse.Namespace) -> int:
             except ParamsError as exc:
                 raise ToolError(str(exc)) from None
             try:
-                node = RobotNode(context, robot, namespace)
+                node = RobotNode(context, robot, namespace,
+                                 accept_commands=not args.read_only)
                 try:
                     if args.enable_motors:
                         robot.enable_motors()
                     node_name = f"/{namespace}/p3dx" if namespace else "/p3dx"
                     ready = {"ready": True, "namespace": "/" + namespace, "domain": domain,
-                             "ros_distro": distro, "node": node_name}
+                             "ros_distro": distro, "node": node_name,
+                             "commands": not args.read_only}
+                    takes = ("no command (--read-only)" if args.read_only else
+                             f"takes {ros2_map.ros_name(namespace, 'cmd_vel')}, enable_motors, "
+                             "e_stop from anyone on the domain")
                     print(json.dumps(ready) if args.json else
                           f"p3dx ros2: {args.url} served as node {node_name} on DDS domain "
                           f"{domain} ({distro}); topics {ros2_map.ros_name(namespace, 'odom')}, "
-                          f"/tf, {ros2_map.ros_name(namespace, 'cmd_vel')} …", flush=True)
+                          f"/tf …; {takes}", flush=True)
                     stop.wait(args.duration)
                 finally:
                     node.close()
