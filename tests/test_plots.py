@@ -1,5 +1,6 @@
 """The figures a user looks at: the reference visible, every line labelled, the mission named,
-and no figure replaced unasked."""
+no figure replaced unasked; a daemon's log drawn one mission at a time, and several robots'
+logs of one mission drawn together."""
 
 from __future__ import annotations
 
@@ -9,6 +10,8 @@ from pathlib import Path
 import matplotlib
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from p3dx.tools import cli
 from p3dx.tools import run as run_tool
@@ -368,3 +371,65 @@ def test_a_cycle_stopped_while_its_command_goes_out_names_its_robots(tmp_path: P
         json.dumps(rows[0])[:300]
     assert rows[0]["mission"] == "m-1" and rows[0]["t_s"] == pytest.approx(0.07, abs=1e-3)
     assert rows[0]["xy"][1] == pytest.approx(list(MISSION.robots[1].start[:2]), abs=1e-6)
+
+
+@st.composite
+def _daemon_missions(draw: st.DrawFn) -> list[tuple[str, list[int], float, bool]]:
+    """Missions as a daemon logs them: (id, the steps it logged, its phase, ended?)."""
+    n = draw(st.integers(1, 4))
+    ids = draw(st.lists(st.sampled_from(["m-1", "m-2", "x", "exp-line-12"]), min_size=n,
+                        max_size=n))
+    out = []
+    for mid in ids:
+        steps = sorted(draw(st.sets(st.integers(0, 30), min_size=0, max_size=12)))
+        out.append((mid, steps, draw(st.floats(-0.04, 0.04)), draw(st.booleans())))
+    return out
+
+
+@given(missions=_daemon_missions())
+@settings(max_examples=25, deadline=None)
+def test_missions_read_back_as_they_were_logged(
+        missions: list[tuple[str, list[int], float, bool]],
+        tmp_path_factory: pytest.TempPathFactory) -> None:
+    """Any sequence of missions (ids repeating, steps missing, some never ended, some with
+    no step at all): one figure per mission with a step, in order, each on its own times,
+    a gap (NaN) exactly at every step it did not log, nothing from another mission."""
+    from p3dx.log import LogWriter
+    from p3dx.tools.plot import mission_plots
+
+    log = tmp_path_factory.mktemp("gen") / "r1.mcap"
+    t_wall = 1.7e9
+    with LogWriter(str(log)) as w:
+        for i, (mid, steps, phase, ended) in enumerate(missions):
+            t_wall += 100.0
+            w.message("/mission/info", t_wall - 1.0, {
+                "robot": "r1", "mission": mid, "name": f"n{i}", "robots": ["r1"],
+                "start_t": t_wall, "t0_s": 0.1}, "p3dx.Mission")
+            for k in steps:
+                t_s = 0.1 * k + phase
+                w.message("/mission/formation", t_wall + t_s, {
+                    "k": k, "t_s": t_s, "names": ["r1"], "robot": "r1", "mission": mid,
+                    "xy": [[float(i), 0.1 * k]], "psi": [0.0],
+                    "measured": [[float(i), 0.1 * k, 0.0, 0.3, 0.0]],
+                    "xi_d": [[float(i), 0.1 * k]], "z": [[0, 0]], "zd": [[0, 0]],
+                    "mode": "track"}, "p3dx.Formation")
+            if ended:
+                w.message("/mission/end", t_wall + 5.0, {"robot": "r1", "mission": mid,
+                                                         "how": "done", "t_s": 5.0},
+                          "p3dx.MissionEvent")
+    drawn = [(i, m) for i, m in enumerate(missions) if m[1]]
+    if not drawn:
+        with pytest.raises(cli.ToolError, match="no mission in it has a cycle"):
+            mission_plots([str(log)])
+        return
+    plots = mission_plots([str(log)])
+    assert [p.mission for p in plots] == [m[0] for _, m in drawn]
+    for plot, (i, (_, steps, phase, ended)) in zip(plots, drawn, strict=True):
+        rec = plot.record
+        assert plot.info["name"] == f"n{i}" and (plot.segments[0].end is not None) == ended
+        assert rec.t.shape == (steps[-1] - steps[0] + 1,)
+        logged = np.array(steps) - steps[0]
+        assert np.allclose(rec.t[logged], 0.1 * np.array(steps) + phase)
+        missing = np.setdiff1d(np.arange(len(rec.t)), logged)
+        assert np.isnan(rec.t[missing]).all() and np.isnan(rec.xy[missing]).all()
+        assert np.all(rec.xy[logged, 0, 0] == float(i))  # this mission's places only
