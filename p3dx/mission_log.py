@@ -235,8 +235,8 @@ def mission_plot(segments: Sequence[MissionSegment]) -> MissionPlot:
                 chosen[name] = (s, seg.path)
     if not chosen:
         seg = segments[0]
-        raise MissionLogError(f"{seg.path}: {seg.describe()}: no cycles logged (it ended "
-                              "before its first step)")
+        raise MissionLogError(f"{seg.path}: {seg.describe()}: no step logged (it ended, or "
+                              "the log stops, before its first step)")
     seen = [str(n) for s in segments for row in s.rows for n in row["names"]]
     names = _order([n for n in seen if n in chosen] + list(chosen),
                    next((s.info for s in segments if s.info), None))

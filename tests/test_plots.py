@@ -422,8 +422,11 @@ def test_missions_read_back_as_they_were_logged(
         with pytest.raises(cli.ToolError, match="no mission in it has a cycle"):
             mission_plots([str(log)])
         return
-    plots = mission_plots([str(log)])
+    skipped: list[str] = []
+    plots = mission_plots([str(log)], skipped=skipped)
     assert [p.mission for p in plots] == [m[0] for _, m in drawn]
+    assert len(skipped) == len(missions) - len(drawn)
+    assert all("no step logged" in line for line in skipped)
     for plot, (i, (_, steps, phase, ended)) in zip(plots, drawn, strict=True):
         rec = plot.record
         assert plot.info["name"] == f"n{i}" and (plot.segments[0].end is not None) == ended
