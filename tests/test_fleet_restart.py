@@ -205,7 +205,7 @@ def test_daemons_killed_and_restarted_during_a_mission(tmp_path: Path) -> None:
 
         # --- a follower's daemon killed and restarted: the leader and r2 go on
         h.signal("r3", signal.SIGKILL)
-        h.restart("r3")
+        r3_ready = h.restart("r3")
         assert _wait(lambda: "runs without this robot" in (last("r3").error or ""), 10.0), \
             last("r3")
         r3 = last("r3")
@@ -222,12 +222,19 @@ def test_daemons_killed_and_restarted_during_a_mission(tmp_path: Path) -> None:
         t_kill = h.signal("r1", signal.SIGKILL)
         assert _wait(lambda: last("r2").mode == "leader-lost", 2.0), last("r2")
         # --- back, without the mission: the follower's part ends, saying why
-        h.restart("r1")
-        t_restart = time.time()
+        t_restart = h.restart("r1")
         assert _wait(lambda: last("r2").mode == "stopped", 15.0), last("r2")
         assert "leader r1 left the mission (its daemon is on no mission" in last("r2").error
         assert last("r2").mission == mid
         # the restarted leader heard from its follower what it left
+        report = {
+            "r3 told after ready s": round(next(t for t, m in seen["r3"] if t > r3_ready
+                                                and m.error) - r3_ready, 3),
+            "r1 told after ready s": round(next(t for t, m in seen["r1"] if t > t_restart
+                                                and m.error) - t_restart, 3),
+            "r2 stopped after r1 ready s": round(next(t for t, m in seen["r2"] if t > t_restart
+                                                      and m.mode == "stopped") - t_restart, 3)}
+        print(report)
         told = [m.error for t, m in seen["r1"] if t > t_restart and m.error]
         assert any(f"mission {mid} (robots r1, r2, r3) waits for this robot, its leader" in e
                    for e in told), told
