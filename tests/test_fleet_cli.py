@@ -96,3 +96,22 @@ def test_the_live_table_is_redrawn_in_place_on_a_terminal_only() -> None:
     assert tty.getvalue().endswith("head\nrow 1\nrow 3\n")
     # not a terminal: plain blocks, no escape sequences
     assert "\x1b" not in pipe.getvalue() and pipe.getvalue().count("head\n") == 3
+
+
+@pytest.mark.parametrize("args, field", [
+    (["formation", "{column: {spacing_m: 0.8}}", "--in", "-5"], "--in"),
+    (["formation", "{column: {spacing_m: 0.8}}", "--in", "nan"], "--in"),
+    (["formation", "{column: {spacing_m: 0.8}}", "--blend", "-1"], "--blend"),
+    (["formation", "{column: {spacing_m: 0.8}}", "--blend", "601"], "--blend"),
+    (["stop", "--timeout", "-1"], "--timeout"),
+    (["estop", "--timeout", "inf"], "--timeout"),
+])
+def test_out_of_range_options_are_refused_before_anything_is_sent(args: list[str], field: str,
+                                                                   capsys) -> None:
+    """Sent, they were refused by every daemon as out of range (no answer, an error left in
+    each robot's state); now they are bad input, exit 2, before any connection."""
+    from p3dx.tools.cli import main
+
+    assert main(["fleet", "--fleet", "x", "--connect", "tcp/127.0.0.1:9", *args]) == 2
+    err = capsys.readouterr().err
+    assert f"{field}: expected" in err and err.count("\n") == 1, err

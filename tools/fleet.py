@@ -476,11 +476,25 @@ def _operator(bus_cfg: Any, action: str) -> None:
                         "refuse it")
 
 
+def _check_options(args: argparse.Namespace) -> None:
+    """Options in the ranges the daemons accept, before anything is sent: out of them, every
+    daemon would refuse the message as out of range, answer nothing and keep the error."""
+    def within(name: str, value: float | None, lo: float, hi: float) -> None:
+        if value is not None and not lo <= value <= hi:  # NaN fails too
+            raise ToolError(f"{name}: expected {lo:g} to {hi:g} seconds, got {value}")
+
+    within("--timeout", getattr(args, "timeout", None), 0.1, 600.0)
+    if args.action == "formation":
+        within("--in", args.delay, 0.2, 600.0)
+        within("--blend", args.blend, 0.0, 600.0)  # the message's bound
+
+
 def run(args: argparse.Namespace) -> int:
     if args.action == "keys":
         from p3dx.tools import fleet_keys
 
         return fleet_keys.run(args)
+    _check_options(args)
     if args.action == "start":
         return _start(args)
     if args.action == "demo":
