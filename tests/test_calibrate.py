@@ -514,3 +514,25 @@ def test_bad_logs_and_arguments_are_one_line_errors(tmp_path: Path,
     assert "--theta-scale" in capsys.readouterr().err
     assert cli.main(["calibrate", "--emulated", "--space", "0.9x3"]) == 2
     assert "too small" in capsys.readouterr().err
+
+
+def test_a_late_sip_is_not_a_jump_but_a_shifted_clock_is(tmp_path: Path) -> None:
+    """A daemon's log: one SIP 71 ms late at the mission's start, the next 39 ms (the daemon
+    busy installing the mission), then on time again. That is a delay, not the SIP clock
+    jumping; a shift that stays (a reconnection, a restarted robot) is refused."""
+    import dataclasses
+
+    log = tmp_path / "run.mcap"
+    assert cli.main(["run", "sim-circle", "--duration", "30", "--log", str(log)]) == 0
+    rec = C.recording_from_log(log, "r2")
+    mid = rec.samples // 2
+    late = rec.t.copy()
+    late[mid] += 0.071
+    late[mid + 1] += 0.039
+    delayed = C.calibrate(dataclasses.replace(rec, t=late), PARAMS, latency_s=0.0)
+    on_time = C.calibrate(rec, PARAMS, latency_s=0.0)
+    assert delayed.theta == pytest.approx(on_time.theta, rel=0.02)
+    shifted = rec.t.copy()
+    shifted[mid:] += 0.3
+    with pytest.raises(C.CalibrationError, match=r"SIP timing jumps by (2[5-9]|3[0-2])\d ms"):
+        C.calibrate(dataclasses.replace(rec, t=shifted), PARAMS, latency_s=0.0)

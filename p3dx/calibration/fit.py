@@ -58,6 +58,10 @@ class Calibration:
         return trust_problems(self.theta, self.stderr, nominal, self.validation)
 
 
+#: how many SIPs a shift of their arrival times must last to be a jump of the SIP clock
+JUMP_PERSISTS_SIPS = 10
+
+
 def _sip_times(rec: Recording) -> tuple[FloatArray, float, float]:
     """Measurement times on the arrival clock: ``t0 + T*seq``, T from a line fit, t0 from the
     earliest arrivals (delays only add). Raises if the SIP clock jumps (a reconnection)."""
@@ -68,10 +72,16 @@ def _sip_times(rec: Recording) -> tuple[FloatArray, float, float]:
     slope, _ = np.polyfit(seq, rec.t, 1)
     t0 = float(np.min(rec.t - slope * seq))
     resid = rec.t - (t0 + slope * seq)
-    worst = int(np.argmax(resid))
-    if resid[worst] > 0.5 * slope:
+    # A late SIP (a busy client, a loaded computer) is a delay that the next ones no longer
+    # have; a jump of the SIP clock (a reconnection, a restarted robot) stays. So the lateness
+    # that counts at each SIP is the least of it and the next ones' (about a second of SIPs).
+    run = min(JUMP_PERSISTS_SIPS, len(resid))
+    windows = np.lib.stride_tricks.sliding_window_view(resid, run)
+    lasting = windows.min(axis=1)
+    worst = int(np.argmax(lasting))
+    if lasting[worst] > 0.5 * slope:
         raise CalibrationError(
-            f"{rec.source or rec.robot}: the SIP timing jumps by {resid[worst] * 1000:.0f} ms "
+            f"{rec.source or rec.robot}: the SIP timing jumps by {lasting[worst] * 1000:.0f} ms "
             f"at t = {rec.t[worst] - rec.t[0]:.1f} s (SIP {rec.seq[worst]}): the link was "
             "interrupted or the robot restarted; calibrate from an uninterrupted run")
     return t0 + slope * seq, float(slope), t0
