@@ -261,11 +261,14 @@ def test_a_daemon_log_draws_each_mission_on_its_own_from_its_start(
 
 def test_mission_picks_one_by_number_or_id(daemon_logs: dict, tmp_path: Path,
                                            capsys: pytest.CaptureFixture[str]) -> None:
+    from p3dx.tools.plot import mission_plots
+
     log = str(daemon_logs["logs"]["r1"])
-    for which in ("2", "b-2"):
-        out = tmp_path / f"pick-{which}.png"
-        assert cli.main(["plot", log, "--mission", which, "--out", str(out)]) == 0
-        assert capsys.readouterr().out.split() == [str(out)] and out.is_file()
+    out = tmp_path / "pick.png"
+    assert cli.main(["plot", log, "--mission", "2", "--out", str(out)]) == 0
+    assert capsys.readouterr().out.split() == [str(out)] and out.is_file()
+    assert [p.mission for p in mission_plots([log], "b-2")] == ["b-2"]
+    assert [p.mission for p in mission_plots([log], "1")] == ["a-1"]
     assert cli.main(["plot", log, "--mission", "3", "--out", str(tmp_path / "x.png")]) == 2
     err = capsys.readouterr().err
     assert "no mission '3'" in err and "1 = exp-line (id a-1, done" in err
