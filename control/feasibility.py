@@ -34,7 +34,7 @@ from numpy.typing import NDArray
 
 from .metrics import HOLD_MIN_SAMPLES, _hold_blocks
 from .mission_control import MissionController
-from .mission_spec import Mission
+from .mission_spec import Mission, turn_rate_bound_dps
 
 FloatArray = NDArray[np.float64]
 
@@ -82,8 +82,7 @@ class RobotLimits:
             source = "params"
         if c.v_max_mps is not None:
             v = min(v, c.v_max_mps)
-        if c.w_max_dps is not None:
-            w = min(w, math.radians(c.w_max_dps))
+        w = min(w, math.radians(turn_rate_bound_dps(c)))
         return cls(v_max=v, w_max=w,
                    accel=acc, rot_accel=racc, wheel_max=wheel, half_axle=params.half_axle_m,
                    a=params.a_m, radius=params.radius_m, source=source)
@@ -241,10 +240,20 @@ def check_mission(mission: Mission, limits: list[RobotLimits]) -> Feasibility:
     acc = _rate(vel, t0)
     # The robots start wherever they are and converge: the plan starts with each heading
     # along its place's first motion (the reference heading for a place still at t = 0).
-    ref_psi = float(mission.reference.sample(0.0).psi)
-    v0 = vel[0]
-    psi0 = np.where(np.hypot(v0[:, 0], v0[:, 1]) > 1e-6, np.arctan2(v0[:, 1], v0[:, 0]), ref_psi)
-    psi, u, w = body_path(xy, t0, psi0, a)
+    # Likewise where the reference starts again after a stop: the robots stood (the followers
+    # swung round the leader by a turn at the stop) and turn to their places' new direction
+    # first, a transient of the restart (left out of steady state, README "Metrics").
+    heading = np.full(n, float(mission.reference.sample(0.0).psi))
+    starts = [0] + [int(k) + 1 for k in np.nonzero(~moving[:-1] & moving[1:])[0]]
+    parts = []
+    for first, end in zip(starts, starts[1:] + [len(ts)], strict=True):
+        v0 = vel[first]
+        heading = np.where(np.hypot(v0[:, 0], v0[:, 1]) > 1e-6, np.arctan2(v0[:, 1], v0[:, 0]),
+                           heading)
+        part = body_path(xy[first:end], t0, heading, a)
+        parts.append(part)
+        heading = part[0][-1]
+    psi, u, w = (np.concatenate([p[i] for p in parts]) for i in range(3))
     half = np.array([lim.half_axle for lim in limits])
     values = {
         "point_speed": np.hypot(vel[..., 0], vel[..., 1]),

@@ -41,6 +41,7 @@ from .mission_spec import (
     RobotSpec,
     control_every,
     pair_mission,
+    turn_rate_bound_dps,
 )
 
 __all__ = [
@@ -51,4 +52,5 @@ __all__ = [
     "MissionError", "RobotSpec", "RunRecord", "StepResult", "Window", "control_every",
     "load_mission", "mission_metrics", "pair_mission", "parse_mission", "steady_mask",
     "steady_windows",
+    "turn_rate_bound_dps",
 ]

@@ -17,15 +17,19 @@ from numpy.typing import NDArray
 from . import formation as F
 from .dynamic import dynamic_control, saturate
 from .latency import LatencyEstimator
-from .mission_spec import Mission
+from .mission_spec import Mission, turn_rate_bound_dps
 from .posture import PostureController
 
 FloatArray = NDArray[np.float64]
 
 #: Samples per block of the controller's reference tables (see MissionController._block).
 _BLOCK = 256
-#: What the offset point may move faster than its place, to close an error (m/s).
-POINT_SPEED_HEADROOM_MPS = 0.15
+#: What the offset point may move faster than its place, to close an error (m/s): enough to
+#: converge from 2.5 m within 15 s where the place itself moves fast (measured: a follower
+#: 2.4 m off a place moving at 0.5 m/s took 19.7 s at 0.15 m/s, 10.2 s at 0.3).
+POINT_SPEED_HEADROOM_MPS = 0.3
+#: Samples of the heading average, from t - heading_smoothing_s to t + heading_smoothing_s.
+HEADING_WINDOW_SAMPLES = 21
 #: The `paper` law's command bound when the mission sets none (m/s).
 PAPER_LAW_V_MAX_MPS = 0.75
 
@@ -66,8 +70,7 @@ class MissionController:
             # lagging transients on exp-line settle at 98 mm instead of 65 (measured).
             v_cap = PAPER_LAW_V_MAX_MPS if c.law == "paper" else math.inf
         self.v_max = np.minimum(np.asarray(v_max, float), v_cap)
-        self.w_max = np.minimum(np.asarray(w_max, float),
-                                math.inf if c.w_max_dps is None else math.radians(c.w_max_dps))
+        self.w_max = np.minimum(np.asarray(w_max, float), math.radians(turn_rate_bound_dps(c)))
         self.kx, self.ky, self.ku, self.kw = c.kx, c.ky, c.ku, c.kw
         self.law = c.law
         self._posture: PostureController | None = None
@@ -80,7 +83,7 @@ class MissionController:
                         if c.latency_compensation and c.law == "feedforward" else None)
         self.delay = 0
         self.eta_max = c.point_speed_max_mps
-        self._window = np.linspace(-1.0, 1.0, 11)
+        self._window = np.linspace(-1.0, 1.0, HEADING_WINDOW_SAMPLES)
         self._tabulate()
 
     def reset(self) -> None:
@@ -111,20 +114,28 @@ class MissionController:
         ahead, so the average has no lag: on a line or an arc it is the heading itself).
 
         The average never reaches across the reference stopping or starting: the window
-        narrows, symmetrically, to the samples of the same phase (moving or stopped) as t.
-        So the followers' places do not start to swing round the leader before the reference
-        has stopped (a turn in a stop is a transition, left out of steady state), nor keep
-        swinging once it moves again."""
+        narrows, symmetrically, to the samples of the same phase as t next to it. So the
+        followers' places do not start to swing round the leader before the reference has
+        stopped (a turn in a stop is a transition, left out of steady state), nor keep
+        swinging once it moves again. While the reference is stopped there is no average: a
+        turn there is already planned (a smoothstep at a rate `p3dx check` holds to the
+        robots' limits), and a window that narrows and widens again would speed it up."""
         h = self.m.controller.heading_smoothing_s
         if h <= 0:
             return np.asarray(self.m.reference.sample(t).psi, float)
         ref = self.m.reference.sample(t[:, None] + self._window * h)
         psi = np.unwrap(np.asarray(ref.psi), axis=1)
         moving = np.asarray(ref.moving)
-        same = moving == moving[:, len(self._window) // 2][:, None]
+        mid = len(self._window) // 2
+        same = moving == moving[:, mid][:, None]
         # Symmetric: a pair of offsets counts only if both sides are in the phase, so that
-        # the window narrows to the sample itself at the stop and the heading does not jump.
+        # the window narrows to the sample itself at the stop and the heading does not jump;
+        # and contiguous: nothing beyond the first offset out of the phase (a short pause).
         same &= same[:, ::-1]
+        right = np.cumprod(same[:, mid:], axis=1).astype(bool)
+        same = np.concatenate([right[:, :0:-1], right], axis=1)
+        same[~moving[:, mid]] = False
+        same[~moving[:, mid], mid] = True
         mean = (psi * same).sum(axis=1) / same.sum(axis=1)
         return np.remainder(mean + np.pi, 2 * np.pi) - np.pi
 

@@ -375,10 +375,10 @@ def parse_mission(data: Any, source: str = "<mission>") -> Mission:
         heading_source=ctrl.text("heading_source", "reference",  # type: ignore[arg-type]
                                  choices=("reference", "leader")),
         v_max_mps=ctrl.number("v_max_mps", None, positive=True),
-        w_max_dps=ctrl.number("w_max_dps", 100.0, positive=True),
+        w_max_dps=ctrl.number("w_max_dps", None, positive=True),
         point_speed_max_mps=ctrl.number("point_speed_max_mps", 0.6, positive=True),
         latency_compensation=ctrl.flag("latency_compensation", True),
-        heading_smoothing_s=ctrl.number("heading_smoothing_s", 0.5, lo=0, hi=10),
+        heading_smoothing_s=ctrl.number("heading_smoothing_s", 2.0, lo=0, hi=10),
     )
     gains.done()
     ctrl.done()

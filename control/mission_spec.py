@@ -80,10 +80,9 @@ class ControllerConfig:
     #: command limits of the mission below the robot's own (None: the robot's, from its
     #: CONFIG packet or params; the smaller applies)
     v_max_mps: float | None = None
-    #: the turn-rate bound is the controller's own, below the robot's 300 deg/s: in transients
-    #: the velocity map asks for |eta|/a rad/s, and above ~120 deg/s the metre-scale start
-    #: errors drive a limit cycle (exp-line: 147 mm at 150 deg/s, 0.6 mm at 100; measured)
-    w_max_dps: float | None = 100.0
+    #: the turn-rate bound is the controller's own, below the robot's 300 deg/s (None: the
+    #: law's, :func:`turn_rate_bound_dps`)
+    w_max_dps: float | None = None
     #: the offset point's speed toward its place is bounded by this in transients, or by what
     #: its place needs plus POINT_SPEED_HEADROOM_MPS where that is more: a bound for
     #: metre-scale errors that never cuts into what the reference needs
@@ -91,9 +90,29 @@ class ControllerConfig:
     #: estimate the command latency online and control past it (control/latency.py)
     latency_compensation: bool = True
     #: the formation turns with the reference heading averaged over +-this (s): where the
-    #: curvature jumps (the eight's crossing) the followers' places then move without a
-    #: velocity step they could not follow; on arcs and lines the average is the heading itself
-    heading_smoothing_s: float = 0.5
+    #: curvature jumps (the eight's crossing, a line into an arc) the followers' places then
+    #: move without a velocity step they could not follow, and with an acceleration that grows
+    #: with their distance l over 2 s only; on arcs and lines the average is the heading itself.
+    #: Measured on generated missions: the outer robot of a 5.4 m line abreast entering an arc,
+    #: 10.3 mm at 0.5 s, 4.1 mm at 1.5 s; a 6-robot column on an eight 17.0, 6.0, 3.8 at 2.5 s.
+    heading_smoothing_s: float = 2.0
+
+
+#: The feedforward law's turn-rate bound (deg/s). In transients the velocity map asks for
+#: |eta|/a rad/s; above ~120 deg/s the metre-scale start errors drive a limit cycle (exp-line:
+#: 147 mm at 150 deg/s), and at 100 deg/s a start 0.7 m ahead of the reference and 80 deg off
+#: it, on arcs at 0.42 m/s with theta 20 % off, one sample of latency and wheel noise, still
+#: did in 3 of 4 noise seeds (140-149 mm; none at 70 deg/s: 9-11 mm). Measured.
+FEEDFORWARD_W_MAX_DPS = 70.0
+#: The `paper` law keeps the bound its figures were measured with.
+PAPER_W_MAX_DPS = 100.0
+
+
+def turn_rate_bound_dps(c: ControllerConfig) -> float:
+    """The controller's turn-rate bound: the mission's ``w_max_dps``, else its law's."""
+    if c.w_max_dps is not None:
+        return c.w_max_dps
+    return PAPER_W_MAX_DPS if c.law == "paper" else FEEDFORWARD_W_MAX_DPS
 
 
 @dataclass(frozen=True)

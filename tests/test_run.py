@@ -128,7 +128,7 @@ def test_robot_urls_drive_robots_on_tcp() -> None:
     from p3dx.emulator import RobotSpec, Server, World
     from p3dx.fleet_run import axle_start
 
-    args = args_for("exp-line", duration=8.0, yes=True)  # placed as shown
+    args = args_for("exp-line", duration=10.0, yes=True)  # placed as shown
     mission = run_tool.resolve_mission(args)
     world = World([RobotSpec(name=r.name, pose=axle_start(r.start, 0.2))
                    for r in mission.robots])

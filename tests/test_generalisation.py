@@ -1,0 +1,336 @@
+"""Any mission `p3dx check` accepts meets the targets, not only the paper's seven (issue 10).
+
+Hypothesis writes missions as a user would: random sequences of lines, arcs (both ways round),
+figure eights, lemniscates, holds with a heading, turns and polylines with corners; 2 to 8
+robots in random shapes with formation changes; robots starting up to 2.5 m off their places.
+Each is read by the mission parser (the path of a file), kept only if the feasibility check
+accepts it (the verdict `p3dx check` prints and `p3dx run` acts on), and run in lock-step
+through the protocol exactly as `p3dx run` runs it. Targets: nominal ≤ 5 mm in steady state,
+≤ 15 mm and 2° at holds, converged within 15 s; robust (θ ±20 %, one sample of latency,
+5 mm/s noise) ≤ 40 mm.
+
+CI runs a handful of derandomized examples (tests/conftest.py); ``P3DX_HYPOTHESIS_EXPLORE=1``
+draws fresh ones, ``P3DX_GENERALISATION_EXAMPLES=N`` sets how many, and
+``P3DX_GENERALISATION_LOG=FILE`` appends one JSON line per mission run (its figures) for a
+report of the exploration. Every failing case found is kept below as an ``@example``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+from typing import Any
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, Phase, assume, example, given, note, settings
+from hypothesis import strategies as st
+
+from p3dx.control.mission import MissionController, mission_metrics, parse_mission
+from p3dx.tools import run as run_tool
+from p3dx.tools.check import feasibility
+
+EXPLORE = os.environ.get("P3DX_HYPOTHESIS_EXPLORE") == "1"
+EXAMPLES = int(os.environ.get("P3DX_GENERALISATION_EXAMPLES", "200" if EXPLORE else "3"))
+LOG = os.environ.get("P3DX_GENERALISATION_LOG")
+
+#: The first event comes no earlier than this (s), so that convergence from the start is
+#: measured (t_converge_s looks before the first event) and the start-up has its 15 s.
+FIRST_EVENT_S = 16.0
+
+# ---------------------------------------------------------------------------------------------
+# Missions as a user writes them
+
+
+def _r(draw: Any, lo: float, hi: float, digits: int = 2) -> float:
+    return round(draw(st.floats(lo, hi, allow_nan=False, allow_infinity=False)), digits)
+
+
+def _segment(draw: Any, end: tuple[float, float, float], speed: float,
+             first: bool) -> dict[str, Any]:
+    """One segment from the reference's current end pose ``end`` (x, y, heading)."""
+    kinds = ["line", "circle", "lemniscate", "eight", "polyline"] if first else \
+        ["line", "circle", "lemniscate", "eight", "polyline", "hold", "turn"]
+    kind = draw(st.sampled_from(kinds))
+    if kind == "line":
+        return {"line": {"speed_mps": speed,
+                         "duration_s": _r(draw, 16.0 if first else 3.0, 24.0, 1)}}
+    if kind == "circle":
+        radius = _r(draw, 1.5, 8.0)
+        least = FIRST_EVENT_S * speed / (2 * math.pi * radius) if first else 0.1
+        return {"circle": {"radius_m": radius, "speed_mps": speed,
+                           "turns": round(max(least + 0.01, _r(draw, 0.1, 0.6)), 3),
+                           "direction": draw(st.sampled_from(["ccw", "cw"]))}}
+    if kind == "lemniscate":
+        return {"lemniscate": {"half_width_m": _r(draw, 3.0, 8.0), "speed_mps": speed,
+                               "laps": draw(st.sampled_from([0.5, 1.0])),
+                               "kind": draw(st.sampled_from(["gerono", "bernoulli"]))}}
+    if kind == "eight":
+        return {"eight": {"radius_m": _r(draw, 2.5, 6.0), "speed_mps": speed,
+                          "laps": draw(st.sampled_from([0.5, 1.0]))}}
+    if kind == "hold":
+        body: dict[str, Any] = {"duration_s": _r(draw, 4.0, 12.0, 1)}
+        if draw(st.booleans()):
+            body["heading_deg"] = _r(draw, -180.0, 180.0, 0)
+        return {"hold": body}
+    if kind == "turn":
+        return {"turn": {"heading_deg": _r(draw, -180.0, 180.0, 0),
+                         "duration_s": _r(draw, 4.0, 10.0, 1)}}
+    # A polyline from where the reference is, along its heading first (no jump).
+    x, y, heading = end
+    points = [[round(x, 3), round(y, 3)]]
+    h = heading
+    for i in range(draw(st.integers(2, 4))):
+        if i > 0:
+            h += math.radians(draw(st.sampled_from([-135, -90, -60, -45, 45, 60, 90, 135])))
+        length = _r(draw, 5.0 if first and i == 0 else 2.0, 6.0)
+        x, y = x + length * math.cos(h), y + length * math.sin(h)
+        points.append([round(x, 3), round(y, 3)])
+    if first:  # the first leg lasts at least FIRST_EVENT_S
+        x0, y0 = points[0]
+        h0 = heading
+        need = FIRST_EVENT_S * speed + 0.1
+        dx, dy = points[1][0] - x0, points[1][1] - y0
+        if math.hypot(dx, dy) < need:
+            shift = need - math.hypot(dx, dy)
+            for p in points[1:]:
+                p[0] = round(p[0] + shift * math.cos(h0), 3)
+                p[1] = round(p[1] + shift * math.sin(h0), 3)
+    return {"polyline": {"points_m": points, "speed_mps": speed,
+                         "pause_s": _r(draw, 0.0, 2.0, 1),
+                         "turn_rate_dps": _r(draw, 10.0, 40.0, 0)}}
+
+
+def _shape(draw: Any, n: int) -> dict[str, Any]:
+    kinds = ["column", "line_abreast", "wedge", "custom"] + (["triangle"] if n == 3 else [])
+    kind = draw(st.sampled_from(kinds))
+    if kind in ("column", "line_abreast"):
+        return {kind: {"spacing_m": _r(draw, 0.7, 1.5)}}
+    if kind == "wedge":
+        return {"wedge": {"spacing_m": _r(draw, 0.7, 1.5), "opening_deg": _r(draw, 40, 120, 0)}}
+    if kind == "triangle":
+        return {"triangle": {"l2_m": _r(draw, 0.7, 2.0), "l3_m": _r(draw, 0.7, 2.0),
+                             "theta_f_deg": _r(draw, 30, 120, 0)}}
+    return {"custom": {"followers": [{"l_m": _r(draw, 0.7, 3.0),
+                                      "bearing_deg": _r(draw, -180, 180, 0)}
+                                     for _ in range(n - 1)]}}
+
+
+@st.composite
+def missions(draw: Any) -> dict[str, Any]:
+    n = draw(st.integers(2, 8))
+    speed = _r(draw, 0.1, 0.45)
+    heading = _r(draw, -180, 180, 0)
+    start = {"x_m": 0.0, "y_m": 0.0, "heading_deg": heading}
+    segments: list[dict[str, Any]] = []
+    end = (0.0, 0.0, math.radians(heading))
+    total = 0.0
+    while total < 30.0 and len(segments) < 5:
+        seg = _segment(draw, end, speed, first=not segments)
+        segments.append(seg)
+        ref = parse_mission(_skeleton(n, start, segments, 1.0)).reference
+        end, total = ref.end_pose, ref.duration
+    duration = round(min(total + _r(draw, 0.0, 6.0, 1), 60.0), 1)
+    formation = [{"t_s": 0, "shape": _shape(draw, n)}]
+    t = FIRST_EVENT_S
+    while draw(st.booleans()) and len(formation) < 4:
+        t = round(t + _r(draw, 0.0 if len(formation) == 1 else 8.0, 14.0, 1), 1)
+        if t >= duration - 4:
+            break
+        formation.append({"t_s": t, "shape": _shape(draw, n),
+                          "blend_s": _r(draw, 2.0, 6.0, 1)})
+    data = _skeleton(n, start, segments, duration)
+    data["formation"] = formation
+    # Robots start up to 2.5 m off their places at t = 0, facing anywhere.
+    places = _places_at_start(data)
+    for i, robot in enumerate(data["robots"]):
+        off = _r(draw, 0.5, 2.5)
+        angle = math.radians(_r(draw, -180, 180, 0))
+        robot["start"] = {"x_m": round(float(places[i, 0]) + off * math.cos(angle), 3),
+                          "y_m": round(float(places[i, 1]) + off * math.sin(angle), 3),
+                          "yaw_deg": _r(draw, -180, 180, 0)}
+    return data
+
+
+def _skeleton(n: int, start: dict[str, Any], segments: list[dict[str, Any]],
+              duration: float) -> dict[str, Any]:
+    return {"name": "generated", "duration_s": max(duration, 1.0),
+            "robots": [{"name": f"r{i + 1}", "start": {"x_m": 0.0, "y_m": float(i)}}
+                       for i in range(n)],
+            "reference": {"start": start, "segments": segments},
+            "formation": [{"t_s": 0, "shape": {"column": {"spacing_m": 1.0}}}]}
+
+
+def _places_at_start(data: dict[str, Any]) -> np.ndarray:
+    mission = parse_mission(data)
+    n = mission.n_robots
+    ctl = MissionController(mission, np.zeros((n, 6)), np.full(n, 0.2), np.full(n, np.inf),
+                            np.full(n, np.inf))
+    return ctl.plan(np.array([0.0]))[0]
+
+
+# ---------------------------------------------------------------------------------------------
+# Run as `p3dx run` runs it
+
+
+def _note(text: str) -> None:
+    from hypothesis.control import currently_in_test_context
+
+    if currently_in_test_context():
+        note(text)
+
+
+def _run(data: dict[str, Any], robust: bool) -> dict[str, Any]:
+    mission = parse_mission(data, "generated.yaml")
+    verdict = feasibility(mission, None)
+    _note(verdict.message("generated.yaml") if not verdict.ok else "feasible")
+    if LOG:
+        with open(LOG, "a") as f:
+            f.write(json.dumps({"feasible": verdict.ok, "robust": robust,
+                                "n": mission.n_robots}) + "\n")
+    assume(verdict.ok)
+    args = argparse.Namespace(mission=None, robot=[], realtime=False, log=None, plot=None,
+                              json=True, law=None, robust=robust, duration=None, params=None)
+    result, _ = run_tool.execute(mission, args, progress=False)
+    m = mission_metrics(mission, result.record, result.names)
+    if LOG:
+        with open(LOG, "a") as f:
+            f.write(json.dumps({"ran": True, "robust": robust, "n": mission.n_robots,
+                                "ss_max_mm": m["ss_max_mm"], "hold_max_mm": m["hold_max_mm"],
+                                "hold_heading_max_deg": m["hold_heading_max_deg"],
+                                "t_converge_s": m["t_converge_s"],
+                                "mission": data if _fails(m, robust) else None}) + "\n")
+    _note(json.dumps({k: m[k] for k in ("ss_max_mm", "hold_max_mm", "hold_heading_max_deg",
+                                       "t_converge_s", "worst_interval")}))
+    return m
+
+
+def _fails(m: dict[str, Any], robust: bool) -> bool:
+    return bool(_failures(m, robust))
+
+
+def _failures(m: dict[str, Any], robust: bool) -> list[str]:
+    out = []
+    ss, hold, heading = m["ss_max_mm"], m["hold_max_mm"], m["hold_heading_max_deg"]
+    if robust:
+        if ss is not None and not ss <= 40.0:
+            out.append(f"steady state {ss:.1f} mm > 40")
+        if hold is not None and not hold <= 40.0:
+            out.append(f"hold {hold:.1f} mm > 40")
+        return out
+    if ss is not None and not ss <= 5.0:
+        out.append(f"steady state {ss:.1f} mm > 5")
+    if hold is not None and not hold <= 15.0:
+        out.append(f"hold {hold:.1f} mm > 15")
+    if heading is not None and not heading <= 2.0:
+        out.append(f"hold heading {heading:.2f} deg > 2")
+    conv = m["t_converge_s"]
+    if conv is None or not conv <= 15.0:
+        out.append(f"converged at {conv} s, not within 15 s")
+    return out
+
+
+# No shrinking: a run takes seconds, and a failing mission is kept whole (in the log, and
+# printed by note()) to become an @example.
+SETTINGS = settings(max_examples=EXAMPLES, deadline=None, database=None,
+                    phases=[Phase.explicit, Phase.reuse, Phase.generate],
+                    suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much,
+                                           HealthCheck.data_too_large])
+
+
+@pytest.mark.timeout(3600 if EXPLORE else 600)
+@SETTINGS
+@given(missions())
+def test_generated_missions_meet_the_nominal_targets(data: dict[str, Any]) -> None:
+    m = _run(data, robust=False)
+    assert not _failures(m, robust=False), (_failures(m, robust=False), m)
+
+
+# Found by this test: two arcs, the leader starting 0.72 m ahead of the reference and 81 deg
+# off it, at 0.42 m/s. Its heading went into a limit cycle (143 mm; 3 noise seeds of 4) at the
+# turn-rate bound of 100 deg/s; the feedforward law's bound is now 70 deg/s (control/
+# mission_spec.py, FEEDFORWARD_W_MAX_DPS).
+S_CURVE = {
+    "name": "generated", "duration_s": 57.2,
+    "robots": [{"name": "r1", "start": {"x_m": 0.72, "y_m": -0.0, "yaw_deg": 74.0}},
+               {"name": "r2", "start": {"x_m": -0.108, "y_m": 0.83, "yaw_deg": -166.0}}],
+    "reference": {"start": {"heading_deg": -7.0, "x_m": 0.0, "y_m": 0.0}, "segments": [
+        {"circle": {"direction": "ccw", "radius_m": 3.46, "speed_mps": 0.42, "turns": 0.319}},
+        {"circle": {"direction": "cw", "radius_m": 5.89, "speed_mps": 0.42, "turns": 0.46}}]},
+    "formation": [{"shape": {"line_abreast": {"spacing_m": 0.84}}, "t_s": 0}],
+}
+
+
+@pytest.mark.timeout(3600 if EXPLORE else 600)
+@SETTINGS
+@given(missions())
+@example(S_CURVE)
+def test_generated_missions_meet_the_robust_target(data: dict[str, Any]) -> None:
+    m = _run(data, robust=True)
+    assert not _failures(m, robust=True), (_failures(m, robust=True), m)
+
+
+# ---------------------------------------------------------------------------------------------
+# The kinds of the issue's introduction, written as a user of a lab of their own would
+
+
+def _robots(starts: list[tuple[float, float, float]]) -> list[dict[str, Any]]:
+    return [{"name": f"r{i + 1}", "start": {"x_m": x, "y_m": y, "yaw_deg": yaw}}
+            for i, (x, y, yaw) in enumerate(starts)]
+
+
+KINDS: dict[str, dict[str, Any]] = {
+    # Issue 10.1: five robots in a wedge on a Gerono lemniscate at 0.4 m/s; the outer
+    # followers' places move at up to 0.77 m/s (once capped at 0.6 m/s: 14.4 mm).
+    "five-robot wedge on a lemniscate": {
+        "name": "wedge-lemniscate", "duration_s": 45,
+        "robots": _robots([(0.0, 0.0, 0), (-1.0, 0.8, 0), (-1.0, -0.8, 0), (-2.0, 1.5, 0),
+                           (-2.0, -1.5, 0)]),
+        "reference": {"start": {"x_m": 0.0, "y_m": 0.0, "heading_deg": 0},
+                      "segments": [{"lemniscate": {"half_width_m": 7.0, "speed_mps": 0.4,
+                                                   "laps": 0.5, "kind": "gerono"}}]},
+        "formation": [{"t_s": 0, "shape": {"wedge": {"spacing_m": 1.0, "opening_deg": 60}}}],
+    },
+    # Issue 10.2: a line at 0.45 m/s, then a 25 s hold with heading 135 deg (once 860 mm).
+    "a hold with a heading": {
+        "name": "hold-heading", "duration_s": 45,
+        "robots": _robots([(0.0, 0.0, 0), (-1.0, 0.0, 0), (-2.0, 0.0, 0)]),
+        "reference": {"start": {"x_m": 0.0, "y_m": 0.0, "heading_deg": 0},
+                      "segments": [{"line": {"speed_mps": 0.45, "duration_s": 20}},
+                                   {"hold": {"duration_s": 25, "heading_deg": 135}}]},
+        "formation": [{"t_s": 0, "shape": {"column": {"spacing_m": 1.0}}}],
+    },
+    # Eight robots, a wedge blending into a line abreast; the leader 2.5 m off at the start.
+    "eight robots changing shape": {
+        "name": "eight-robots", "duration_s": 50,
+        "robots": _robots([(0.0, 2.5, -90)] + [(-0.74 * ((i + 1) // 2) - 0.5,
+                                                 (0.52 if i % 2 else -0.52) * ((i + 1) // 2), 0)
+                                                for i in range(1, 8)]),
+        "reference": {"start": {"x_m": 0.0, "y_m": 0.0, "heading_deg": 0},
+                      "segments": [{"line": {"speed_mps": 0.3, "duration_s": 50}}]},
+        "formation": [{"t_s": 0, "shape": {"wedge": {"spacing_m": 0.9, "opening_deg": 70}}},
+                      {"t_s": 18, "blend_s": 8,
+                       "shape": {"line_abreast": {"spacing_m": 0.8}}}],
+    },
+    # A clockwise circle, the robots starting 2.5 m from their places, facing away.
+    "a clockwise circle from far off": {
+        "name": "cw-circle", "duration_s": 45,
+        "robots": _robots([(-2.5, 0.0, 180), (-1.0, 3.0, 90), (-2.0, -2.5, 180)]),
+        "reference": {"start": {"x_m": 0.0, "y_m": 0.0, "heading_deg": 0},
+                      "segments": [{"circle": {"radius_m": 4.0, "speed_mps": 0.3,
+                                               "turns": 0.6, "direction": "cw"}}]},
+        "formation": [{"t_s": 0, "shape": {"triangle": {"l2_m": 1.0, "l3_m": 1.0,
+                                                        "theta_f_deg": 60}}}],
+    },
+}
+
+
+@pytest.mark.parametrize("robust", [False, True])
+@pytest.mark.parametrize("kind", sorted(KINDS))
+def test_the_issues_kinds_of_mission_meet_the_targets(kind: str, robust: bool) -> None:
+    data = KINDS[kind]
+    assert feasibility(parse_mission(data, f"{kind}.yaml"), None).ok, kind
+    m = _run(data, robust=robust)
+    assert not _failures(m, robust), (kind, _failures(m, robust), m)
