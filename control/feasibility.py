@@ -5,7 +5,7 @@ controller's own plan, :meth:`MissionController.plan`). From that path alone fol
 robot must do: the point's speed and acceleration; the body's forward speed u and turn rate ω
 (the offset point's kinematics, eq. 1: [u, a·ω] is the point's velocity in the body frame, and
 the heading follows ψ̇ = ω from the direction of the place's first motion, as it does under
-the controller once converged);
+the controller once converged, and again from it where the reference starts after a stop);
 the wheel speeds u ∓ ω·b/2; the rates of change of u and ω; and the distance between robots
 (axle centres, against two robot radii). Each is compared with the robot's limits (its params
 or its live CONFIG packet, and the mission's own command limits) with a margin left for the

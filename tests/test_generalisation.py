@@ -190,7 +190,12 @@ def _run(data: dict[str, Any], robust: bool) -> dict[str, Any]:
         with open(LOG, "a") as f:
             f.write(json.dumps({"feasible": verdict.ok, "robust": robust,
                                 "n": mission.n_robots}) + "\n")
-    assume(verdict.ok)
+    from hypothesis.control import currently_in_test_context
+
+    if currently_in_test_context():
+        assume(verdict.ok)
+    else:
+        assert verdict.ok, verdict.message("generated.yaml")
     args = argparse.Namespace(mission=None, robot=[], realtime=False, log=None, plot=None,
                               json=True, law=None, robust=robust, duration=None, params=None)
     result, _ = run_tool.execute(mission, args, progress=False)
@@ -327,8 +332,13 @@ KINDS: dict[str, dict[str, Any]] = {
 }
 
 
-@pytest.mark.parametrize("robust", [False, True])
-@pytest.mark.parametrize("kind", sorted(KINDS))
+# Robust runs of the two the issue measured robust (CI time: the generated missions run robust
+# as well).
+CASES = [(kind, False) for kind in sorted(KINDS)] + [
+    ("five-robot wedge on a lemniscate", True), ("a hold with a heading", True)]
+
+
+@pytest.mark.parametrize(("kind", "robust"), CASES)
 def test_the_issues_kinds_of_mission_meet_the_targets(kind: str, robust: bool) -> None:
     data = KINDS[kind]
     assert feasibility(parse_mission(data, f"{kind}.yaml"), None).ok, kind
