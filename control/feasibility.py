@@ -131,8 +131,11 @@ POSTURE_TURN_FACTOR = 1.4
 #: A heading change this small (rad) is turned on the spot, without the manoeuvre: the
 #: posture's own tolerance.
 POSTURE_TOLERANCE_RAD = math.radians(0.5)
-#: Without a heading change the leader only stops on its goal (s).
-STOP_ONLY_S = 1.0
+#: Without a heading change the robots only stop, the firmware ramping their speeds down: a
+#: stop from 0.31 m/s left the followers 65 mm past their places after 0.3 s, 4.9 mm after
+#: 1.1 s, under 2 mm after 1.3 s (measured; found by the generalisation test: a 0.9 s stop
+#: at the end of a mission, 21 mm).
+STOP_ONLY_S = 1.5
 
 
 def posture_time(delta: float, w_max: float) -> float:
@@ -287,12 +290,14 @@ def check_mission(mission: Mission, limits: list[RobotLimits]) -> Feasibility:
     said = {q: text for q, text, _ in QUANTITIES}
     ref_psi = np.asarray(mission.reference.sample(ts).psi, float)
     worst_stop = (0.0, 0.0, math.inf)  # (needed, t, lasts): the tightest stop
+    steps = int(round(mission.duration_s / t0))
     for a_k, b_k in _hold_blocks(moving):
         if b_k - a_k < HOLD_MIN_SAMPLES or a_k == 0:
             continue
         delta = math.remainder(float(ref_psi[b_k - 1] - psi[a_k, 0]), 2 * math.pi)
         need = posture_time(delta, limits[0].w_max)
-        lasts = (b_k - a_k) * t0
+        # as a run records it: its samples are k * t0 for k below duration / t0
+        lasts = (min(b_k, steps) - a_k) * t0
         if need - lasts > worst_stop[0] - worst_stop[2]:
             worst_stop = (need, float(ts[a_k]), lasts)
         if need > lasts:

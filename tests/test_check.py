@@ -217,3 +217,17 @@ def test_a_stop_too_short_for_the_leaders_pose_is_infeasible(tmp_path) -> None:
     result, _ = run_tool.execute(mission, args, progress=False)
     m = mission_metrics(mission, result.record, result.names)
     assert m["hold_max_mm"] < 15.0 and m["hold_heading_max_deg"] < 2.0, m
+
+
+def test_a_stop_shorter_than_the_robots_stopping_is_infeasible() -> None:
+    # Found by tests/test_generalisation.py: a line, then 0.9 s to the end of the mission;
+    # the followers were still 21 mm past their places (65 mm 0.3 s after the stop).
+    data = sim_line()
+    data["formation"] = data["formation"][:1]
+    data["reference"]["segments"] = [{"line": {"speed_mps": 0.3, "duration_s": 20}}]
+    data["duration_s"] = 20.9
+    short = verdict(data)
+    assert [v.quantity for v in short.violations] == ["stop to reach its pose in"]
+    assert short.violations[0].limit == pytest.approx(0.9)
+    data["duration_s"] = 21.6
+    assert verdict(data).ok
