@@ -125,8 +125,10 @@ QUANTITIES: tuple[tuple[str, str, str], ...] = (
 #: The leader's manoeuvre to a pose at a stop (control/posture.py, via the goal: drive on by a,
 #: turn, back off by a, each ending on a proportional approach) takes about this long (s) plus
 #: POSTURE_TURN_FACTOR times the turn at the rate bound; measured from 2 to 180 degrees with
-#: the plant of eq. (1) and theta 20 % off: 4.1-6.8 s.
-POSTURE_BASE_S = 4.5
+#: the plant of eq. (1), theta 20 % off and the feedforward law's 70 deg/s: 4.3-7.7 s. The
+#: emulator's latency and wheel noise add to that (found by the generalisation test: a 60 deg
+#: corner in a 5.9 s stop, 5.7 s by the earlier 4.5 s base, ended 67 mm off with --robust).
+POSTURE_BASE_S = 5.0
 POSTURE_TURN_FACTOR = 1.4
 #: A heading change this small (rad) is turned on the spot, without the manoeuvre: the
 #: posture's own tolerance.

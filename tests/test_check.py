@@ -199,7 +199,7 @@ def test_a_stop_too_short_for_the_leaders_pose_is_infeasible(tmp_path) -> None:
     assert not short.ok
     (v,) = short.violations
     assert v.robot == "r1" and v.quantity.startswith("stop") and v.t_s == pytest.approx(11.9)
-    assert v.limit == pytest.approx(3.0, abs=0.15) and 4.5 < v.needed < 5.0
+    assert v.limit == pytest.approx(3.0, abs=0.15) and 5.0 < v.needed < 5.5
     assert "the reference stops for 3" in v.message() and "make the stop longer" in v.message()
     # Long enough, it passes, and the run meets the hold targets there.
     data = _arc_then_stop(19.9)
