@@ -41,11 +41,17 @@ def dynamic_control(
     state it therefore reaches only ``u = rho*ud`` with rho given by :func:`velocity_ratio`
     (about 0.91 at ku = 0.8 with the paper's theta), the source of part of the formation lag.
 
-    ``law="feedforward"``: ``ku`` (``kw``) multiplies only the change of speed
-    ``theta1*(ud - u)/t0``; the terms that hold the present speed pass in full, so the
-    steady state is ``u = ud`` exactly (rho = 1) while the step response has the same
-    ``ku`` smoothing. It is the minimiser of eq. (20) with the k5 (k6) penalty put on the
-    change of command rather than on the command.
+    ``law="feedforward"``: ``ku`` (``kw``) multiplies only the change of speed; the terms
+    that hold the present speed pass in full, so the steady state is ``u = ud`` exactly
+    (rho = 1) while the step response has the same ``ku`` smoothing. It is the minimiser of
+    eq. (20) with the k5 (k6) penalty put on the change of command rather than on the
+    command. The change is sized on the model held over the sample as the robot holds it
+    (a command stays until the next), not on its Euler step: ``theta1/t0`` becomes
+    ``theta4 / (1 - exp(-theta4 t0 / theta1))`` (and ``theta2/t0`` its rotational twin, pole
+    ``theta6 + theta5 u``), so that ``ku`` is the fraction of the way the robot really goes
+    in one sample. On the Euler step it goes 82 % of what eq. (23) asks with the paper's
+    theta (:func:`p3dx.control.model.step`), and a formation accelerating at A then lags by
+    an extra ``A t0^2 (1/0.82 - 1) / (ku k)``.
 
     ``delta_u, delta_w`` are the model-disturbance estimates of eq. (1) (acceleration units).
     """
@@ -68,6 +74,9 @@ def dynamic_control(
     # (scalars for shared theta and gains), so that the per-robot work is a few products:
     # uc = cu_d*ud + cu_u*u + cu_ww*w^2,  wc = cw_d*wd + cw_w*w + cw_uw*u*w.
     gu, gw = t1 / t0, t2 / t0
+    if law == "feedforward":
+        gu = gu * _hold_factor(t4 * t0 / t1)
+        gw = gw * _hold_factor((t6 + t5 * u) * t0 / t2)
     if law == "paper":
         cu_d, cu_u, cu_ww = ku_a * gu, ku_a * (t4 - gu), -ku_a * t3
         cw_d, cw_w, cw_uw = kw_a * gw, kw_a * (t6 - gw), kw_a * t5
@@ -86,6 +95,16 @@ def dynamic_control(
     if _nonzero(delta_w):
         wc = wc + dw_gain * np.asarray(delta_w, dtype=float)
     return uc, wc
+
+
+def _hold_factor(x: ArrayLike) -> FloatArray | float:
+    """``x / (1 - exp(-x))``: a first-order lag of pole ``x`` (per sample) driven by a held
+    input covers ``(1 - exp(-x))`` of the way where its Euler step says ``x``. 1 at x = 0."""
+    xa = np.asarray(x, dtype=float)
+    tiny = np.abs(xa) < 1e-9
+    safe = np.where(tiny, 1.0, xa)
+    out = np.where(tiny, 1.0 + xa / 2, safe / -np.expm1(-safe))
+    return float(out) if out.ndim == 0 else out
 
 
 def _nonzero(value: ArrayLike) -> bool:

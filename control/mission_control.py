@@ -30,6 +30,10 @@ _BLOCK = 256
 POINT_SPEED_HEADROOM_MPS = 0.3
 #: Samples of the heading average, from t - heading_smoothing_s to t + heading_smoothing_s.
 HEADING_WINDOW_SAMPLES = 21
+#: The plan's acceleration is fed forward in full within this distance of a robot's place (m)
+#: and not at all beyond FEEDFORWARD_FAR_M (see MissionController._over_the_sample).
+FEEDFORWARD_NEAR_M = 0.02
+FEEDFORWARD_FAR_M = 0.1
 #: The `paper` law's command bound when the mission sets none (m/s).
 PAPER_LAW_V_MAX_MPS = 0.75
 
@@ -218,6 +222,46 @@ class MissionController:
         self._stop = (k, end, goal)
         return goal
 
+    def _over_the_sample(self, eta: FloatArray, s: FloatArray, ud: FloatArray, wd: FloatArray,
+                         zd: FloatArray, zd_next: FloatArray, t: float
+                         ) -> tuple[FloatArray, FloatArray]:
+        """``(ud, wd)`` for ``eta`` as the sample really goes (the feedforward law).
+
+        Heading: over a sample the offset point moves along the chord at the *mid-sample*
+        heading ``psi + (w + wd) t0 / 4``; mapped with the heading at its start, a robot
+        turning at w drifts sideways by ``v w t0^2 / 2`` a sample, a steady ``v w t0^2 / (2 k)``
+        off its place (x516's outer robot, 5 m from its leader on an eight: 15.2 -> 9.9 mm).
+
+        Acceleration: a speed commanded at k is reached only at k + 1, so a sample's
+        displacement falls short of the plan by half the change of speed, and eq. (23) passes
+        only ``ku`` of the change: along a plan accelerating at A the error settles at
+        ``A t0^2 (1/ku - 1/2) / k`` (7.2 mm at 0.24 m/s^2, as measured on x516). The plan is
+        known ahead, so its change of body velocity over the next sample, times
+        ``1/ku - 1/2``, is fed forward (x516: 7.5 -> 1.1 mm). The change is of the *body*
+        velocities, the world-frame turn of the velocity being the heading's business above.
+        It is the robot's only on its place: it fades out between FEEDFORWARD_NEAR_M and
+        FEEDFORWARD_FAR_M off it, where a robot still converging has a heading the plan does
+        not (with it, final-77's far start wandered off and converged 1.2 s later).
+        """
+        t0 = self.m.t0_s
+        psi_mid = s[:, 2] + (wd + s[:, 4]) * (t0 / 4)
+        ud, wd = F.velocity_map(eta, psi_mid, self.a)
+        here, nxt = F.phi_inv(zd), F.phi_inv(zd_next)
+        after = F.phi_inv(self.desired(t + 2 * t0, s[0, 2]))
+        u_now, w_now = F.velocity_map((nxt - here) / t0, psi_mid, self.a)
+        u_after, w_after = F.velocity_map((after - nxt) / t0, psi_mid + w_now * t0, self.a)
+        moving = np.asarray(self.m.reference.sample(t + t0 * np.arange(3)).moving)
+        if moving.any() and not moving.all():
+            # The reference stops or starts within the samples: its speed steps, which no
+            # robot follows; fed forward, the step would brake (or start) a sample early.
+            return ud, wd
+        off = np.hypot(*(s[:, :2] - here).T)
+        fade = np.clip((FEEDFORWARD_FAR_M - off) / (FEEDFORWARD_FAR_M - FEEDFORWARD_NEAR_M),
+                       0.0, 1.0)
+        ud = ud + fade * (u_after - u_now) * (1.0 / self.ku - 0.5)
+        wd = wd + fade * (w_after - w_now) * (1.0 / self.kw - 0.5)
+        return ud, wd
+
     def step(self, k: int, states: FloatArray) -> StepResult:
         """``states`` ``(N, 5)``: measured offset-point (x, y, psi, u, w) at sample k."""
         measured = np.asarray(states, float)
@@ -242,6 +286,8 @@ class MissionController:
         cap = np.maximum(self.eta_max, need + POINT_SPEED_HEADROOM_MPS)
         eta *= np.minimum(1.0, cap / np.maximum(speed, 1e-12))[:, None]
         ud, wd = F.velocity_map(eta, s[:, 2], self.a)
+        if self.law == "feedforward":
+            ud, wd = self._over_the_sample(eta, s, ud, wd, zd, zd_next, t)
         mode = "track"
         goal = self._goal(k + 1 + math.ceil(delay))
         if goal is not None:

@@ -116,14 +116,33 @@ def test_feedforward_law_with_a_plant_twenty_percent_off_settles_where_predicted
     # times the speed error, for each row (coupled through theta3, theta5).
     m1, m2, m3, m4, m5, m6 = THETA_PAPER
     p1, p2, p3, p4, p5, p6 = plant
-    gu, gw = k * m1 / T0, k * m2 / T0
+    # The change of speed is sized on the model held over the sample (x / (1 - e^-x)).
+    def held(x):
+        return x / -math.expm1(-x)
+
+    gu = k * m1 / T0 * held(m4 * T0 / m1)
     u, w = ud, wd
     for _ in range(100):
+        gw = k * m2 / T0 * held((m6 + m5 * u) * T0 / m2)
         u = (gu * ud + (p3 - m3) * w * w) / (gu + p4 - m4)
         w = gw * wd / (gw + p6 - m6 + (p5 - m5) * u)
     assert s[0, 3] == pytest.approx(u, rel=1e-6)
     assert s[0, 4] == pytest.approx(w, rel=1e-6)
     assert abs(u - ud) < 0.15 * ud and abs(w - wd) < 0.15 * wd
+
+
+@given(st.floats(-1.2, 1.2), st.floats(-1.2, 1.2), st.floats(-3, 3), st.floats(-3, 3),
+       st.floats(0.3, 1.0))
+def test_feedforward_law_moves_the_held_model_ku_of_the_way_in_one_sample(u, ud, w, wd, k):
+    # One row at a time (the other speed at zero, so that theta3 and theta5 do not couple
+    # them): the true response to the command held over the sample, not its Euler step.
+    for s, row in ((np.array([0, 0, 0, u, 0.0]), 3), (np.array([0, 0, 0, 0.0, w]), 4)):
+        target = ud if row == 3 else wd
+        uc, wc = dynamic.dynamic_control(s, ud if row == 3 else 0.0, wd if row == 4 else 0.0,
+                                         THETA_PAPER, T0, k, k, law="feedforward")
+        cmd = [uc, 0.0] if row == 3 else [0.0, wc]
+        s1 = model.step(s, cmd, THETA_PAPER, A_PAPER, T0, max_substep=T0 / 50)
+        assert s1[row] == pytest.approx(s[row] + k * (target - s[row]), rel=1e-5, abs=1e-6)
 
 
 def test_per_robot_theta_and_gains_broadcast():
