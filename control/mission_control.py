@@ -26,8 +26,13 @@ FloatArray = NDArray[np.float64]
 _BLOCK = 256
 #: What the offset point may move faster than its place, to close an error (m/s): enough to
 #: converge from 2.5 m within 15 s where the place itself moves fast (measured: a follower
-#: 2.4 m off a place moving at 0.5 m/s took 19.7 s at 0.15 m/s, 10.2 s at 0.3).
-POINT_SPEED_HEADROOM_MPS = 0.3
+#: 2.4 m off a place moving at 0.5 m/s took 19.7 s at 0.15 m/s, 10.2 s at 0.3; final-471's
+#: follower, 2.3 m off a place at 0.59 m/s that it first lost ground to, 16.4 s at 0.3 and
+#: 9.9 s at 0.5, the feedforward law's).
+POINT_SPEED_HEADROOM_MPS = 0.5
+#: The `paper` law's headroom: its figures were measured with it (at 0.5 its lagging transients
+#: on exp-line settle at 115 mm instead of 65).
+PAPER_LAW_HEADROOM_MPS = 0.3
 #: Samples of the heading average, from t - heading_smoothing_s to t + heading_smoothing_s.
 HEADING_WINDOW_SAMPLES = 21
 #: The plan's acceleration is fed forward in full within this distance of a robot's place (m)
@@ -283,7 +288,8 @@ class MissionController:
         # body velocities in proportion.
         speed = np.hypot(eta[:, 0], eta[:, 1])
         need = np.hypot(*(F.phi_inv(zd_next) - F.phi_inv(zd)).T) / t0
-        cap = np.maximum(self.eta_max, need + POINT_SPEED_HEADROOM_MPS)
+        headroom = PAPER_LAW_HEADROOM_MPS if self.law == "paper" else POINT_SPEED_HEADROOM_MPS
+        cap = np.maximum(self.eta_max, need + headroom)
         eta *= np.minimum(1.0, cap / np.maximum(speed, 1e-12))[:, None]
         ud, wd = F.velocity_map(eta, s[:, 2], self.a)
         if self.law == "feedforward":
