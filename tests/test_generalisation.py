@@ -12,7 +12,8 @@ through the protocol exactly as `p3dx run` runs it. Targets: nominal ≤ 5 mm in
 CI runs a handful of derandomized examples (tests/conftest.py); ``P3DX_HYPOTHESIS_EXPLORE=1``
 draws fresh ones, ``P3DX_GENERALISATION_EXAMPLES=N`` sets how many, and
 ``P3DX_GENERALISATION_LOG=FILE`` appends one JSON line per mission run (its figures) for a
-report of the exploration. Every failing case found is kept below as an ``@example``.
+report of the exploration. Every failing case found is kept below as an ``@example``, or as
+a file in tests/cases/issue10 (run by :func:`test_the_cases_found_meet_the_targets`).
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ import argparse
 import json
 import math
 import os
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -28,6 +30,7 @@ import pytest
 from hypothesis import HealthCheck, Phase, assume, example, given, note, settings
 from hypothesis import strategies as st
 
+from p3dx import safe_yaml
 from p3dx.control.mission import MissionController, mission_metrics, parse_mission
 from p3dx.tools import run as run_tool
 from p3dx.tools.check import feasibility
@@ -344,3 +347,35 @@ def test_the_issues_kinds_of_mission_meet_the_targets(kind: str, robust: bool) -
     assert feasibility(parse_mission(data, f"{kind}.yaml"), None).ok, kind
     m = _run(data, robust=robust)
     assert not _failures(m, robust), (kind, _failures(m, robust), m)
+
+
+# ---------------------------------------------------------------------------------------------
+# The cases the exploration found (and missions written outside the project), kept as files:
+# tests/cases/issue10/*.yaml. Each once missed a target that `p3dx check` promised; every one
+# now meets them, nominal. Robust runs for those that failed robust (limit cycles of the
+# headings on tight arcs, 70-540 mm), and for all of them with P3DX_HYPOTHESIS_EXPLORE=1 (CI
+# time: about 3.5 s a run). The three `refused-*` files once passed the check and must not.
+
+CASE_DIR = Path(__file__).parent / "cases" / "issue10"
+CASES_FOUND = sorted(p.name for p in CASE_DIR.glob("*.yaml") if not p.name.startswith("refused-"))
+ROBUST_FOUND = {"final-394.yaml", "final-426.yaml", "final-572.yaml", "x279.yaml", "x679.yaml"}
+
+
+def _case(name: str) -> dict[str, Any]:
+    return safe_yaml.load((CASE_DIR / name).read_text(), str(CASE_DIR / name))
+
+
+RUNS_FOUND = [(name, False) for name in CASES_FOUND] + [
+    (name, True) for name in CASES_FOUND if EXPLORE or name in ROBUST_FOUND]
+
+
+@pytest.mark.parametrize(("name", "robust"), RUNS_FOUND)
+def test_the_cases_found_meet_the_targets(name: str, robust: bool) -> None:
+    m = _run(_case(name), robust=robust)
+    assert not _failures(m, robust), (name, _failures(m, robust), m)
+
+
+@pytest.mark.parametrize("name", sorted(p.name for p in CASE_DIR.glob("refused-*.yaml")))
+def test_the_cases_found_infeasible_are_refused(name: str) -> None:
+    verdict = feasibility(parse_mission(_case(name), name), None)
+    assert not verdict.ok, name
