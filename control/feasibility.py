@@ -43,6 +43,12 @@ FloatArray = NDArray[np.float64]
 #: correct). Accelerations may use the whole of the firmware's ceilings: the firmware ramps
 #: at them and the controller limits each command's change to them.
 MARGIN = 0.9
+#: The share of the forward speed limit (TransVelMax, or the mission's v_max_mps) a reference
+#: may need: less than MARGIN, because a robot whose damping theta4 is 20 % above the
+#: controller's model (the robust case, and a heavier robot than the calibrated one) tops out
+#: at 1/1.2 = 83 % of its command limit, and must still close an error (x799's outer robot,
+#: at 0.98 m/s of 1.2, stayed 50 mm behind its place for 17 s under --robust).
+SPEED_MARGIN = 0.8
 #: Distances between axle centres are compared to two RobotRadius (ARIA's round figure for
 #: the body, 0.25 m on a P3-DX) less this (metres), so that shapes that place robots two
 #: radii apart pass whatever the rounding of their blends.
@@ -185,9 +191,9 @@ class Feasibility:
 def _limit_of(q: str, lim: RobotLimits) -> float:
     return {
         # The point moves at sqrt(u^2 + (a w)^2): its top speed is the forward one.
-        "point_speed": MARGIN * lim.v_max,
+        "point_speed": SPEED_MARGIN * lim.v_max,
         "point_accel": lim.accel,
-        "speed": MARGIN * lim.v_max,
+        "speed": SPEED_MARGIN * lim.v_max,
         "turn_rate": MARGIN * lim.w_max,
         "wheel": MARGIN * lim.wheel_max,
         "accel": lim.accel,

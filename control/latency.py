@@ -36,7 +36,8 @@ class LatencyEstimator:
     """
 
     def __init__(self, theta: FloatArray, a: FloatArray, t0: float, *, max_delay: float = 2.0,
-                 forget: float = 0.95, disturbance_gain: float = 0.2) -> None:
+                 forget: float = 0.95, disturbance_gain: float = 0.2,
+                 ramp: FloatArray | None = None) -> None:
         self.theta = np.asarray(theta, float)
         self._th = tuple(self.theta[..., i] for i in range(6))
         self.a = np.asarray(a, float)
@@ -53,6 +54,9 @@ class LatencyEstimator:
         # commands by sample index, newest last; index -1 - j is the command of sample k-1-j
         self._sent: list[FloatArray] = [np.zeros((n, 2))] * (self.max_half // 2 + 2)
         self._previous: FloatArray | None = None
+        #: the firmware's ramp rates (N, 2), m/s^2 and rad/s^2, or None for commands that act
+        #: at once
+        self.ramp = None if ramp is None else np.broadcast_to(np.asarray(ramp, float), (n, 2))
 
     @property
     def delay(self) -> FloatArray:
@@ -64,7 +68,26 @@ class LatencyEstimator:
         delay is ``h`` half samples (negative: in the interval before the latest sample)."""
         # The command acting at t_k + m*T0/2 was sent at sample floor(k + (m - h)/2); the
         # newest entry is that of sample k - 1.
-        return self._sent[len(self._sent) + (half_from_now - h) // 2]
+        j = len(self._sent) + (half_from_now - h) // 2
+        cmd = self._sent[j]
+        if self.ramp is None:
+            return cmd
+        # The firmware does not jump to a new command: it ramps its setpoint there at its
+        # acceleration (the controller sizes each change to at most a sample of the ramp). A
+        # change of a whole ramp-sample therefore acts, on average, half a sample late, which
+        # an estimator blind to the ramp scores as half a sample of latency (it did, on every
+        # start-up and stop, and kept it for about 15 s). The half-step's mean setpoint:
+        before = self._sent[j - 1] if j > 0 else cmd
+        step = cmd - before
+        size = np.abs(step)
+        half = self.t0 / 2
+        s0 = ((half_from_now - h) % 2) * half
+        s1 = s0 + half
+        rate = np.maximum(self.ramp, 1e-12)
+        done = np.clip(size / rate, s0, s1)  # when the setpoint gets there, within [s0, s1]
+        # mean over [s0, s1] of min(rate * s, size), s the time since the command arrived
+        covered = (rate * (done * done - s0 * s0) / 2 + size * (s1 - done)) / half
+        return before + np.sign(step) * covered
 
     def observe(self, state: FloatArray) -> FloatArray:
         """Score the candidate delays against the newly measured ``state`` ``(N, 5)``."""

@@ -39,6 +39,11 @@ HEADING_WINDOW_SAMPLES = 21
 #: and not at all beyond FEEDFORWARD_FAR_M (see MissionController._over_the_sample).
 FEEDFORWARD_NEAR_M = 0.02
 FEEDFORWARD_FAR_M = 0.1
+#: The largest share of its heading's departure from its velocity's direction a robot may turn
+#: through in a sample (see MissionController._over_the_sample): 0.3 keeps the heading's loop
+#: stable with a sample of latency and theta 25 % off (z^3 - z^2 + 0.3 * 1.25 has its roots
+#: within 0.87); the plain map's |eta| T0 / a passes it above 0.6 m/s.
+HEADING_LOOP_GAIN_MAX = 0.3
 #: The `paper` law's command bound when the mission sets none (m/s).
 PAPER_LAW_V_MAX_MPS = 0.75
 
@@ -88,7 +93,7 @@ class MissionController:
         self.accel = None if accel is None else np.broadcast_to(np.asarray(accel, float), (n, 2))
         self._last = np.zeros((n, 2))
         # The paper law is the paper's, as printed: no latency compensation.
-        self.latency = (LatencyEstimator(self.theta, self.a, mission.t0_s)
+        self.latency = (LatencyEstimator(self.theta, self.a, mission.t0_s, ramp=self.accel)
                         if c.latency_compensation and c.law == "feedforward" else None)
         self.delay = 0
         self.eta_max = c.point_speed_max_mps
@@ -103,7 +108,7 @@ class MissionController:
         self._posture = None
         self._posture_goal = None
         self._last = np.zeros_like(self._last)
-        self.latency = (LatencyEstimator(self.theta, self.a, self.m.t0_s)
+        self.latency = (LatencyEstimator(self.theta, self.a, self.m.t0_s, ramp=self.accel)
                         if c.latency_compensation and c.law == "feedforward" else None)
         self.delay = 0
 
@@ -255,6 +260,19 @@ class MissionController:
         after = F.phi_inv(self.desired(t + 2 * t0, s[0, 2]))
         u_now, w_now = F.velocity_map((nxt - here) / t0, psi_mid, self.a)
         u_after, w_after = F.velocity_map((after - nxt) / t0, psi_mid + w_now * t0, self.a)
+        # The heading's own loop: the velocity map turns the robot toward eta's direction at
+        # |eta| T0 / a of the angle a sample (0.5 at 1 m/s), which with a sample of latency and
+        # a robot 20 % off its theta is past its margin (x225's outer robot at 0.8-1 m/s on an
+        # arc: a limit cycle of 180-330 mm at the firmware's ramp). Beyond
+        # HEADING_LOOP_GAIN_MAX the map's departure from the plan's turn rate (the rate of its
+        # direction of motion) is scaled down to that gain; at the plan's steady state the two
+        # agree and nothing changes.
+        c0, c1 = nxt - here, after - nxt
+        turn = np.arctan2(c0[:, 0] * c1[:, 1] - c0[:, 1] * c1[:, 0],
+                          c0[:, 0] * c1[:, 0] + c0[:, 1] * c1[:, 1]) / t0
+        speed = np.hypot(eta[:, 0], eta[:, 1])
+        share = np.minimum(1.0, HEADING_LOOP_GAIN_MAX * self.a / (t0 * np.maximum(speed, 1e-9)))
+        wd = turn + share * (wd - turn)
         moving = np.asarray(self.m.reference.sample(t + t0 * np.arange(3)).moving)
         if moving.any() and not moving.all():
             # The reference stops or starts within the samples: its speed steps, which no

@@ -57,7 +57,7 @@ def test_needs_are_those_of_the_reference() -> None:
     for name in ("r1", "r2", "r3"):
         speed, _, limit = result.peaks[name]["point_speed"]
         assert speed == pytest.approx(0.3, abs=1e-6)
-        assert limit == pytest.approx(0.9 * P3DX.trans_vel_max_mps)
+        assert limit == pytest.approx(0.8 * P3DX.trans_vel_max_mps)
         assert result.peaks[name]["turn_rate"][0] < 1e-6
     # Followers 1.25 m from the leader, 60 deg apart: 1.25 m from each other too.
     assert result.peaks["r2"]["distance"][0] == pytest.approx(1.25, abs=1e-3)
@@ -98,9 +98,9 @@ def test_too_fast_and_too_close_are_named_with_time_robot_and_limit() -> None:
                 and v.quantity == "controlled point's acceleration")
     assert step.t_s == pytest.approx(10.0, abs=0.15)
     assert step.needed == pytest.approx(8.0, rel=0.01)
-    assert first.limit == pytest.approx(1.08)
+    assert first.limit == pytest.approx(0.96)
     assert "r1 at t = 10.0 s: needs a controlled point's speed of 1.3 m/s, the limit is at " \
-           "most 1.08 m/s" in result.message("m.yaml")
+           "most 0.96 m/s" in result.message("m.yaml")
     close = sim_line()
     close["formation"][2]["shape"] = {"triangle": {"l2_m": 0.75, "l3_m": 0.75,
                                                    "theta_f_deg": 30}}
@@ -116,7 +116,7 @@ def test_the_missions_own_command_limit_counts() -> None:
     data["controller"]["v_max_mps"] = 0.3
     result = verdict(data)
     assert not result.ok
-    assert all(v.limit == pytest.approx(0.27) for v in result.violations
+    assert all(v.limit == pytest.approx(0.24) for v in result.violations
                if v.quantity == "forward speed")
 
 
@@ -176,8 +176,8 @@ def test_limits_from_the_live_robots_config_packet() -> None:
             thread.join(2.0)
     assert not result.ok
     assert {v.robot for v in result.violations} == {"r1"}
-    assert result.peaks["r1"]["speed"][2] == pytest.approx(0.9 * 0.25)
-    assert result.peaks["r2"]["speed"][2] == pytest.approx(0.9 * 1.2)
+    assert result.peaks["r1"]["speed"][2] == pytest.approx(0.8 * 0.25)
+    assert result.peaks["r2"]["speed"][2] == pytest.approx(0.8 * 1.2)
 
 
 def _arc_then_stop(duration_s: float) -> dict:
