@@ -124,34 +124,42 @@ class MissionController:
             self._tabulate()
 
     def _heading_of(self, t: FloatArray) -> FloatArray:
-        """The reference heading averaged over t +- heading_smoothing_s (the reference is known
-        ahead, so the average has no lag: on a line or an arc it is the heading itself).
+        """The reference heading averaged over t +- h (the reference is known ahead, so the
+        average has no lag: on a line or an arc it is the heading itself).
 
-        The average never reaches across the reference stopping or starting: the window
-        narrows, symmetrically, to the samples of the same phase as t next to it. So the
-        followers' places do not start to swing round the leader before the reference has
-        stopped (a turn in a stop is a transition, left out of steady state), nor keep
-        swinging once it moves again. While the reference is stopped there is no average: a
-        turn there is already planned (a smoothstep at a rate `p3dx check` holds to the
-        robots' limits), and a window that narrows and widens again would speed it up."""
+        h is heading_smoothing_s, except near the reference stopping or starting: the average
+        never reaches across that. Within 2 h of it the window narrows smoothly,
+        ``h sin(pi d / 4 h)`` at a distance d from it (at most 0.79 d), so the followers' places
+        do not start to swing round the leader before the reference has stopped (a turn in a
+        stop is a transition, left out of steady state), nor keep swinging once it moves
+        again. Narrowing it at once by the distance (the window cut where it meets the stop)
+        bends the averaged heading's rate there: a follower 3 m out on a lemniscate took a
+        kink of 0.15 m/s^2 two seconds before the stop, 5.4 mm (final-511). While the
+        reference is stopped there is no average: a turn there is already planned (a
+        smoothstep at a rate `p3dx check` holds to the robots' limits)."""
         h = self.m.controller.heading_smoothing_s
+        ref_t = self.m.reference.sample(t)
         if h <= 0:
-            return np.asarray(self.m.reference.sample(t).psi, float)
-        ref = self.m.reference.sample(t[:, None] + self._window * h)
+            return np.asarray(ref_t.psi, float)
+        bounds = self._phase_bounds
+        j = np.clip(np.searchsorted(bounds, t), 1, len(bounds) - 1)
+        d = np.minimum(np.abs(t - bounds[j - 1]), np.abs(bounds[j] - t))
+        half = np.where(d >= 2 * h, h, h * np.sin(np.pi * np.minimum(d, 2 * h) / (4 * h)))
+        ref = self.m.reference.sample(t[:, None] + self._window * half[:, None])
         psi = np.unwrap(np.asarray(ref.psi), axis=1)
-        moving = np.asarray(ref.moving)
-        mid = len(self._window) // 2
-        same = moving == moving[:, mid][:, None]
-        # Symmetric: a pair of offsets counts only if both sides are in the phase, so that
-        # the window narrows to the sample itself at the stop and the heading does not jump;
-        # and contiguous: nothing beyond the first offset out of the phase (a short pause).
-        same &= same[:, ::-1]
-        right = np.cumprod(same[:, mid:], axis=1).astype(bool)
-        same = np.concatenate([right[:, :0:-1], right], axis=1)
-        same[~moving[:, mid]] = False
-        same[~moving[:, mid], mid] = True
-        mean = (psi * same).sum(axis=1) / same.sum(axis=1)
+        mean = psi.mean(axis=1)
+        mean = np.where(np.asarray(ref_t.moving), mean, np.asarray(ref_t.psi, float))
         return np.remainder(mean + np.pi, 2 * np.pi) - np.pi
+
+    @property
+    def _phase_bounds(self) -> FloatArray:
+        """The times the reference starts or stops moving (sorted; its start and end count,
+        the reference being held before and after), with -inf and +inf at the ends."""
+        ref = self.m.reference
+        if getattr(self, "_bounds_of", None) is not ref:
+            self._bounds = np.concatenate([[-np.inf], ref.phase_changes, [np.inf]])
+            self._bounds_of = ref
+        return self._bounds
 
     def _tabulate(self) -> None:
         """Forget the reference tables (a new reference): they are built again on demand."""

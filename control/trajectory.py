@@ -533,6 +533,15 @@ class Reference:
         """Start time of each segment, s (and the end time last)."""
         return self._starts.copy()
 
+    @property
+    def phase_changes(self) -> FloatArray:
+        """The times the reference starts or stops moving, sorted: between segments that
+        differ, and its start and end where a moving segment is there (it is held before
+        and after)."""
+        phases = [False, *(p.moving for p in self._placed), False]
+        return np.array([float(self._starts[i]) for i in range(len(self._starts))
+                         if phases[i] != phases[i + 1]])
+
     def sample(self, t: ArrayLike) -> RefPoint:
         """The reference at time(s) ``t``: scalar t gives floats, an array gives arrays."""
         scalar = np.ndim(t) == 0
