@@ -298,3 +298,25 @@ def test_a_one_hour_missions_controller_memory_is_bounded() -> None:
 
 # The bound the README states for one mission's controller, whatever its duration.
 CONTROLLER_MEMORY_BOUND_BYTES = 1_000_000
+
+
+def test_the_formation_heading_bends_no_sharper_where_its_window_meets_a_stop() -> None:
+    # A lemniscate into a hold: the averaged heading's rate must change near the stop no more
+    # sharply than along the path (a window cut off where it met the stop bent it: final-511,
+    # a follower 3 m out, 5.4 mm two seconds before the stop).
+    data = {"name": "window", "duration_s": 40.0,
+            "robots": [{"name": "r1", "start": {"x_m": 0.0, "y_m": 0.0}},
+                       {"name": "r2", "start": {"x_m": -3.0, "y_m": 0.0}}],
+            "reference": {"start": {"x_m": 0.0, "y_m": 0.0, "heading_deg": 0}, "segments": [
+                {"lemniscate": {"half_width_m": 4.0, "speed_mps": 0.35, "laps": 0.5,
+                                "kind": "bernoulli"}},
+                {"hold": {"duration_s": 8.0}}]},
+            "formation": [{"t_s": 0, "shape": {"column": {"spacing_m": 3.0}}}]}
+    mission = parse_mission(data)
+    ctl = MissionController(mission, np.zeros((2, 6)), np.full(2, 0.2), np.ones(2), np.ones(2))
+    stop = float(mission.reference.phase_changes[1])
+    t = np.arange(0.0, stop, mission.t0_s)
+    heading = np.unwrap([ctl.formation_heading(float(tk)) for tk in t])
+    bend = np.abs(np.diff(heading, 2))
+    near = t[1:-1] > stop - 4.5
+    assert bend[near].max() <= 1.5 * bend[(~near) & (t[1:-1] > 4.5)].max()
