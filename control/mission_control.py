@@ -151,19 +151,13 @@ class MissionController:
         mean = np.where(np.asarray(ref_t.moving), mean, np.asarray(ref_t.psi, float))
         return np.remainder(mean + np.pi, 2 * np.pi) - np.pi
 
-    @property
-    def _phase_bounds(self) -> FloatArray:
-        """The times the reference starts or stops moving (sorted; its start and end count,
-        the reference being held before and after), with -inf and +inf at the ends."""
-        ref = self.m.reference
-        if getattr(self, "_bounds_of", None) is not ref:
-            self._bounds = np.concatenate([[-np.inf], ref.phase_changes, [np.inf]])
-            self._bounds_of = ref
-        return self._bounds
-
     def _tabulate(self) -> None:
         """Forget the reference tables (a new reference): they are built again on demand."""
         self._grid_step = self.m.t0_s / 2
+        # The times the reference starts or stops moving, with -inf and +inf at the ends
+        # (the heading average narrows near them).
+        self._phase_bounds = np.concatenate([[-np.inf], self.m.reference.phase_changes,
+                                             [np.inf]])
         self._blocks: dict[int, tuple[FloatArray, FloatArray, FloatArray]] = {}
         self._stop: tuple[int, int, tuple[float, float, float] | None] | None = None
 
