@@ -235,9 +235,10 @@ class MissionController:
         return goal
 
     def _over_the_sample(self, eta: FloatArray, s: FloatArray, ud: FloatArray, wd: FloatArray,
-                         zd: FloatArray, zd_next: FloatArray, t: float
+                         here: FloatArray, nxt: FloatArray, t: float
                          ) -> tuple[FloatArray, FloatArray]:
-        """``(ud, wd)`` for ``eta`` as the sample really goes (the feedforward law).
+        """``(ud, wd)`` for ``eta`` as the sample really goes (the feedforward law); ``here``
+        and ``nxt`` are the desired places at the sample's start and end.
 
         Heading: over a sample the offset point moves along the chord at the *mid-sample*
         heading ``psi + (w + wd) t0 / 4``; mapped with the heading at its start, a robot
@@ -258,7 +259,6 @@ class MissionController:
         t0 = self.m.t0_s
         psi_mid = s[:, 2] + (wd + s[:, 4]) * (t0 / 4)
         ud, wd = F.velocity_map(eta, psi_mid, self.a)
-        here, nxt = F.phi_inv(zd), F.phi_inv(zd_next)
         after = F.phi_inv(self.desired(t + 2 * t0, s[0, 2]))
         u_now, w_now = F.velocity_map((nxt - here) / t0, psi_mid, self.a)
         u_after, w_after = F.velocity_map((after - nxt) / t0, psi_mid + w_now * t0, self.a)
@@ -275,8 +275,8 @@ class MissionController:
         speed = np.hypot(eta[:, 0], eta[:, 1])
         share = np.minimum(1.0, HEADING_LOOP_GAIN_MAX * self.a / (t0 * np.maximum(speed, 1e-9)))
         wd = turn + share * (wd - turn)
-        moving = np.asarray(self.m.reference.sample(t + t0 * np.arange(3)).moving)
-        if moving.any() and not moving.all():
+        bounds = self._phase_bounds
+        if np.any((bounds > t) & (bounds <= t + 2 * t0)):
             # The reference stops or starts within the samples: its speed steps, which no
             # robot follows; fed forward, the step would brake (or start) a sample early.
             return ud, wd
@@ -307,13 +307,14 @@ class MissionController:
         # point then heads for its place at a speed the robot has, and the velocity map gives
         # body velocities in proportion.
         speed = np.hypot(eta[:, 0], eta[:, 1])
-        need = np.hypot(*(F.phi_inv(zd_next) - F.phi_inv(zd)).T) / t0
+        here, nxt = F.phi_inv(zd), F.phi_inv(zd_next)
+        need = np.hypot(*(nxt - here).T) / t0
         headroom = PAPER_LAW_HEADROOM_MPS if self.law == "paper" else POINT_SPEED_HEADROOM_MPS
         cap = np.maximum(self.eta_max, need + headroom)
         eta *= np.minimum(1.0, cap / np.maximum(speed, 1e-12))[:, None]
         ud, wd = F.velocity_map(eta, s[:, 2], self.a)
         if self.law == "feedforward":
-            ud, wd = self._over_the_sample(eta, s, ud, wd, zd, zd_next, t)
+            ud, wd = self._over_the_sample(eta, s, ud, wd, here, nxt, t)
         mode = "track"
         goal = self._goal(k + 1 + math.ceil(delay))
         if goal is not None:
