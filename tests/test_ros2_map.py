@@ -1,4 +1,4 @@
-"""The pure ROS 2 maps (`p3dx.ros2_map`, `p3dx.ros2_msgs`) without any DDS participant.
+"""The pure ROS 2 maps (`p3dx.ros2.maps`, `p3dx.ros2.messages`) without any DDS participant.
 
 Properties (hypothesis): stamps, yaw quaternions and Twist clamping over all floats, the
 command gate's spacing and latest-wins rule, sonar points against their transducers, and the
@@ -17,10 +17,10 @@ import pytest
 from hypothesis import example, given
 from hypothesis import strategies as st
 
-from p3dx import ros2_map as M
-from p3dx import ros2_msgs as R
 from p3dx.driver import Limits, RobotState, SonarReading
 from p3dx.params import builtin_params
+from p3dx.ros2 import maps as M
+from p3dx.ros2 import messages as R
 
 PARAMS = builtin_params("p3dx-sh")
 LIMITS = Limits.from_params(PARAMS)
@@ -338,7 +338,7 @@ def test_the_bundled_cyclone_configs_are_ones_cyclone_accepts(name: str, tmp_pat
 
 
 def test_the_domain_and_distro_follow_ros_2s_environment_unless_given() -> None:
-    from p3dx.ros2 import distro_name, domain_id
+    from p3dx.ros2.node import distro_name, domain_id
 
     assert domain_id(None, {}) == 0 and domain_id(None, {"ROS_DOMAIN_ID": " "}) == 0
     assert domain_id(None, {"ROS_DOMAIN_ID": "17"}) == 17

@@ -79,8 +79,8 @@ def _stop(proc: subprocess.Popen[str]) -> None:
 
 def _peer(seconds: float) -> int:
     """The peer child: subscribe to the robots' odom, publish their cmd_vel at 10 Hz."""
-    from p3dx import ros2_msgs as R
-    from p3dx.ros2 import QOS_DEFAULT, Ros2Context
+    from p3dx.ros2 import messages as R
+    from p3dx.ros2.node import QOS_DEFAULT, Ros2Context
 
     with Ros2Context(DOMAIN) as ctx:
         node = ctx.node("bench_peer")
@@ -108,7 +108,7 @@ def run(args: argparse.Namespace) -> int:
     require("cyclonedds", "ros2")
     os.environ.update(_env())  # before this process's first participant
     from p3dx.link import Robot
-    from p3dx.ros2 import RobotNode, Ros2Context
+    from p3dx.ros2.node import RobotNode, Ros2Context
 
     cycles = 60 if args.quick else 300  # per robot and per figure
     odom_lat: list[float] = []

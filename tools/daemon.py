@@ -116,7 +116,7 @@ class Daemon(MissionWorker):
         from p3dx.fleet import Counters
 
         self.counters = Counters()
-        self.ros2: Any = None  # p3dx.ros2_mission.DaemonBridge with a `ros2:` config section
+        self.ros2: Any = None  # p3dx.ros2.mission.DaemonBridge with a `ros2:` config section
         self._closed = False
         self._security_warned: dict[str, float] = {}
 

@@ -45,7 +45,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def _distro(value: str | None) -> str:
-    from p3dx.ros2 import distro_name
+    from p3dx.ros2.node import distro_name
 
     try:
         return distro_name(value)
@@ -55,13 +55,13 @@ def _distro(value: str | None) -> str:
 
 def run(args: argparse.Namespace) -> int:
     require("cyclonedds", "ros2")
-    from p3dx import ros2_map
     from p3dx.link import Robot
     from p3dx.params import ParamsError
-    from p3dx.ros2 import RobotNode, Ros2Context, domain_id
+    from p3dx.ros2 import maps
+    from p3dx.ros2.node import RobotNode, Ros2Context, domain_id
 
     try:
-        namespace = ros2_map.check_namespace(args.namespace)
+        namespace = maps.check_namespace(args.namespace)
         domain = domain_id(args.domain)
     except ValueError as exc:
         raise ToolError(str(exc)) from None
@@ -96,11 +96,11 @@ def run(args: argparse.Namespace) -> int:
                              "ros_distro": distro, "node": node_name,
                              "commands": not args.read_only}
                     takes = ("no command (--read-only)" if args.read_only else
-                             f"takes {ros2_map.ros_name(namespace, 'cmd_vel')}, enable_motors, "
+                             f"takes {maps.ros_name(namespace, 'cmd_vel')}, enable_motors, "
                              "e_stop from anyone on the domain")
                     print(json.dumps(ready) if args.json else
                           f"p3dx ros2: {args.url} served as node {node_name} on DDS domain "
-                          f"{domain} ({distro}); topics {ros2_map.ros_name(namespace, 'odom')}, "
+                          f"{domain} ({distro}); topics {maps.ros_name(namespace, 'odom')}, "
                           f"/tf …; {takes}", flush=True)
                     stop.wait(args.duration)
                 finally:
@@ -133,7 +133,7 @@ def mission_fleet(fleet: Any, mission: Any) -> tuple[Any, Any]:
     reference and desired places. A lock-step run has no wall clock to serve on: refused."""
     require("cyclonedds", "ros2")
     from p3dx.fleet_run import ThreadedFleet
-    from p3dx.ros2_mission import MissionBridge, Ros2Fleet
+    from p3dx.ros2.mission import MissionBridge, Ros2Fleet
 
     if not isinstance(fleet, ThreadedFleet):
         raise ToolError("--ros2 needs --realtime or real robots (--robot NAME=URL): a lock-step "
@@ -149,6 +149,6 @@ def daemon_bridge(settings: Any) -> Any:
     """The daemon's ``ros2:`` section: its DDS participant, to serve its robot on ROS 2 once
     connected (`DaemonBridge.attach`; no command topics)."""
     require("cyclonedds", "ros2")
-    from p3dx.ros2_mission import DaemonBridge
+    from p3dx.ros2.mission import DaemonBridge
 
     return DaemonBridge(settings)

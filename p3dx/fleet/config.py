@@ -58,7 +58,7 @@ class DaemonConfig:
     max_start_ahead_s: float = 60.0
     max_mission_s: float = 3600.0
     max_clock_skew_s: float = 1.0
-    #: the ``ros2:`` section (`p3dx.ros2_map.Ros2Settings`): serve the robot on ROS 2 too
+    #: the ``ros2:`` section (`p3dx.ros2.maps.Ros2Settings`): serve the robot on ROS 2 too
     ros2: Any = None
     source: str = "<config>"
 
@@ -233,14 +233,14 @@ def _ros2(d: dict[str, Any], robot: str, source: str) -> Any:
     if "ros2" not in d:
         return None
     try:
-        from p3dx.ros2_map import parse_ros2_settings
+        from p3dx.ros2.maps import parse_ros2_settings
     except ImportError:
         raise ConfigError(f"{source}: ros2: serving on ROS 2 needs the 'ros2' extra "
                           f"(cyclonedds): pip install 'p3dx-bridge[ros2]'") from None
     try:
         settings = parse_ros2_settings(d["ros2"], robot)
         if settings.domain is None:  # ROS_DOMAIN_ID then: checked now, not after connecting
-            from p3dx.ros2 import domain_id
+            from p3dx.ros2.node import domain_id
 
             domain_id(None)
     except ValueError as exc:

@@ -5,7 +5,7 @@
 ``geometry_msgs/Twist`` → a velocity within the robot's limits (`twist_to_velocity`), and the
 `CommandGate` that decides when a received Twist becomes a driver command. ROS naming rules
 (`check_namespace`, `dds_topic`) live here too. The shell that owns the DDS participant is
-`p3dx.ros2`.
+`p3dx.ros2.node`.
 
 Frames follow REP 105 per robot: ``<ns>/odom`` → ``<ns>/base_link`` (the axle centre, the driver's
 pose), and ``<ns>/sonar_<i>`` fixed on base_link at each transducer's pose from the params.
@@ -21,7 +21,7 @@ from dataclasses import dataclass
 
 from p3dx.driver import Limits, RobotState
 from p3dx.params import RobotParams
-from p3dx.ros2_msgs import (
+from p3dx.ros2.messages import (
     POINTFIELD_FLOAT32,
     POWER_SUPPLY_HEALTH_UNKNOWN,
     POWER_SUPPLY_STATUS_UNKNOWN,

@@ -4,15 +4,15 @@ ROS 2 speaks DDS; Cyclone DDS's Python binding is a real DDS participant. `Ros2C
 participant (one per process, the domain from ``--domain`` or ``ROS_DOMAIN_ID``) and publishes the
 ``ros_discovery_info`` that ``ros2 node list`` reads; `Node` names its DDS readers and writers
 as a ROS node's; `RobotNode` serves one `Robot` under a namespace. What each message holds is
-decided by the pure maps of `p3dx.ros2_map`; this module only moves samples.
+decided by the pure maps of `p3dx.ros2.maps`; this module only moves samples.
 
 Wire facts followed here (from the RMW sources, see ``README.md`` "ROS 2"): ROS topic ``/r1/odom``
-is the DDS topic ``rt/r1/odom``; types are ``pkg::msg::dds_::Name_`` (`p3dx.ros2_msgs`), XCDR1;
+is the DDS topic ``rt/r1/odom``; types are ``pkg::msg::dds_::Name_`` (`p3dx.ros2.messages`), XCDR1;
 the participant's USER_DATA holds ``enclave=/;`` (both RMWs skip a participant without it when
 they build their graph); ``ros_discovery_info`` is reliable, transient-local, keep-last 1, and its
 GIDs are the DDS GUIDs, 24 bytes up to Humble and 16 from Iron on.
 
-Safety: a network command reaches the robot only through `p3dx.ros2_map.CommandGate` (clamped to
+Safety: a network command reaches the robot only through `p3dx.ros2.maps.CommandGate` (clamped to
 the limits, NaN → stop, at most one command per 20 ms); when ``cmd_vel`` goes quiet the driver's
 command timeout (0.6 s) commands zero velocity. A node made with ``accept_commands=False`` (a
 mission drives the robot) subscribes to no command topic at all.
@@ -45,11 +45,11 @@ from cyclonedds.sub import DataReader
 from cyclonedds.topic import Topic
 from cyclonedds.util import duration
 
-from p3dx import ros2_map as M
-from p3dx import ros2_msgs as R
 from p3dx.driver import RobotState
 from p3dx.errors import InputError
-from p3dx.ros2_map import DEFAULT_DISTRO, DISTROS, MAX_DOMAIN_ID
+from p3dx.ros2 import maps as M
+from p3dx.ros2 import messages as R
+from p3dx.ros2.maps import DEFAULT_DISTRO, DISTROS, MAX_DOMAIN_ID
 
 __all__ = ["DEFAULT_DISTRO", "DISTROS", "MAX_DOMAIN_ID", "Node", "Ros2ConfigError", "Ros2Context",
            "RobotNode", "distro_name", "domain_id", "qos"]

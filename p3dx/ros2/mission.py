@@ -1,6 +1,6 @@
 """A formation mission on ROS 2: the robots' driver topics plus the reference and desired places.
 
-`MissionBridge` owns one `p3dx.ros2.Ros2Context` for the robots of a mission (or of a daemon):
+`MissionBridge` owns one `p3dx.ros2.node.Ros2Context` for the robots of a mission (or of a daemon):
 each robot is a `RobotNode` under its own namespace *without command topics* (a mission drives
 the robots; nothing from the network does), and the node ``/p3dx_mission`` publishes, in the
 shared frame ``world``:
@@ -24,9 +24,9 @@ from typing import Any
 
 import numpy as np
 
-from p3dx import ros2_map as M
-from p3dx import ros2_msgs as R
-from p3dx.ros2 import QOS_DEFAULT, QOS_TF_STATIC, RobotNode, Ros2Context
+from p3dx.ros2 import maps as M
+from p3dx.ros2 import messages as R
+from p3dx.ros2.node import QOS_DEFAULT, QOS_TF_STATIC, RobotNode, Ros2Context
 
 __all__ = ["DaemonBridge", "MissionBridge", "Ros2Fleet", "WORLD_FRAME"]
 
@@ -72,7 +72,7 @@ class MissionBridge:
         self.names = list(names)
         self.namespaces = [M.check_namespace(n) for n in (namespaces or self.names)]
         if distro is None:
-            from p3dx.ros2 import DEFAULT_DISTRO
+            from p3dx.ros2.node import DEFAULT_DISTRO
             distro = DEFAULT_DISTRO
         self.context = Ros2Context(domain, distro)
         self.node = self.context.node("p3dx_mission")
@@ -136,7 +136,7 @@ class DaemonBridge:
     start in it)."""
 
     def __init__(self, settings: M.Ros2Settings) -> None:
-        from p3dx.ros2 import distro_name
+        from p3dx.ros2.node import distro_name
 
         self.settings = settings
         # The participant first (before the robot is connected): a bad configuration is
