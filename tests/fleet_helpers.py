@@ -122,3 +122,99 @@ def sip(d, t_wall: float, x: float, y: float, yaw: float, v: float = 0.0) -> Non
 def control(d, msg: FL.Message) -> None:
     d.on_control(FL.encode(msg), "p3dx/f/mission", time.time())
     d.drain()
+
+
+class LoopbackFleet:
+    """Emulated robots (a `RecordingWorld` served on TCP) and one in-process `Daemon` per
+    robot, each with its own robot link and real Zenoh session on free loopback ports, and a
+    fleet file listing the robots (``robots:``). ``only``: the names whose daemons run
+    (the others are listed in the fleet file but absent: unreachable). `cut` partitions a
+    daemon from the others (its bus drops everything it sends and receives)."""
+
+    def __init__(self, tmp_path: Path, names: tuple[str, ...] = ("r1", "r2", "r3"), *,
+                 fleet: str = "lf", only: tuple[str, ...] | None = None,
+                 mission=MISSION) -> None:
+        from p3dx.emulator import RobotSpec, Server
+        from p3dx.fleet_run import axle_start
+        from p3dx.tools.bench_fleet import RecordingWorld, free_ports
+
+        self.names = names
+        self.fleet = fleet
+        self.dir = tmp_path
+        self.poses = [axle_start(r.start, PARAMS.a_m) for r in mission.robots[:len(names)]]
+        self.world = RecordingWorld([RobotSpec(name=n, pose=p)
+                                     for n, p in zip(names, self.poses, strict=True)])
+        self.server = Server(self.world, tcp_base=0)
+        import threading
+
+        self._thread = threading.Thread(target=self.server.serve_forever, daemon=True)
+        self._thread.start()
+        self.endpoints = [f"tcp/127.0.0.1:{p}" for p in free_ports(len(names) + 1)]
+        self.daemons: dict[str, object] = {}
+        self.fleet_file = tmp_path / "fleet.yaml"
+        import yaml
+
+        self.fleet_file.write_text(yaml.safe_dump({
+            "fleet": fleet, "robots": list(names),
+            "zenoh": {"connect": self.endpoints[:len(names)]}}))
+        for name in (only if only is not None else names):
+            self.start_daemon(name)
+
+    def config(self, name: str):
+        i = self.names.index(name)
+        x, y, yaw = self.poses[i]
+        return FL.parse_daemon_config({
+            "fleet": self.fleet, "robot": name,
+            "url": f"socket://127.0.0.1:{self.server.endpoints[i].tcp[1]}",
+            "pose": {"x_m": x, "y_m": y, "yaw_deg": math.degrees(yaw)},
+            "zenoh": {"listen": [self.endpoints[i]],
+                      "connect": [e for e in self.endpoints[:len(self.names)]
+                                  if e != self.endpoints[i]]}})
+
+    def start_daemon(self, name: str):
+        from p3dx.tools.daemon import Daemon
+
+        d = Daemon(self.config(name))
+        d.start()
+        self.daemons[name] = d
+        return d
+
+    def cut(self, name: str, on: bool = True) -> None:
+        self.daemons[name].bus.cut = on  # type: ignore[attr-defined]
+
+    def cli(self, capsys, *args: str) -> tuple[int, str]:
+        """``p3dx fleet --config <fleet file> ARGS`` in this process: (exit code, stdout)."""
+        from p3dx.tools.cli import main
+
+        capsys.readouterr()
+        code = main(["fleet", "--config", str(self.fleet_file), *args])
+        return code, capsys.readouterr().out
+
+    def commands(self, name: str, after: float = 0.0) -> list[tuple[float, str, dict]]:
+        i = self.names.index(name)
+        return [c for c in list(self.world.commands[i]) if c[0] >= after]
+
+    def close(self) -> None:
+        for d in self.daemons.values():
+            try:
+                d.close()  # type: ignore[attr-defined]
+            except Exception:  # noqa: BLE001 - closing everything regardless
+                pass
+        self.server.stop()
+        self._thread.join(2.0)
+        self.server.close()
+
+    def __enter__(self) -> LoopbackFleet:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def wait(pred, timeout: float, step: float = 0.02) -> bool:
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if pred():
+            return True
+        time.sleep(step)
+    return bool(pred())

@@ -107,7 +107,7 @@ def test_bytes_that_are_not_messages_are_rejected(payload: bytes, reason: str) -
 
 
 @pytest.mark.parametrize("changes, reason", [
-    ({"v": 2}, "version"),
+    ({"v": 1}, "version"),
     ({"v": "1"}, "version"),
     ({"type": "teleport"}, "schema"),
     ({"sender": "r 1"}, "schema"),
@@ -523,7 +523,7 @@ def test_the_daemon_leads_stops_on_estop_and_stays_stopped() -> None:
         assert [c[0] for c in fake.commands()] == ["vel"] * 3
         assert bus.states()[-1].mode == "track" and bus.states()[-1].mission == "m-1"
         assert any(e.ref == "start:cli:1" for e in bus.events())  # acknowledged
-        _control(d, FL.EStopMsg("cli", time.time(), 2))
+        _control(d, FL.EStopMsg("cli", time.time(), 2, id="e-1"))
         assert fake.commands()[-1] == ("e_stop",)
         n = len(fake.calls)
         for k in range(3, 6):
@@ -531,8 +531,10 @@ def test_the_daemon_leads_stops_on_estop_and_stays_stopped() -> None:
         assert len(fake.commands()) == len([c for c in fake.calls[:n] if c[0] in
                                             ("vel", "stop", "e_stop")])  # nothing after it
         assert bus.states()[-1].mode == "estop"
-        # A stop for another mission is not ours; a new mission clears the e-stop.
-        _control(d, FL.StartMsg("cli", time.time(), 3, "m-2", time.time(), TEXT))
+        assert bus.states()[-1].estop == "e-1"
+        # A stop for another mission is not ours; a new mission naming it clears the e-stop.
+        _control(d, FL.StartMsg("cli", time.time(), 3, "m-2", time.time(), TEXT,
+                                clears=("e-1",)))
         _sip(d, time.time() + 0.05, 0.0, 0.0, 0.0)
         assert fake.commands()[-1][0] == "vel" and not d.estopped
         _control(d, FL.StopMsg("cli", time.time(), 4, "m-1"))
@@ -670,7 +672,7 @@ def _malformed(h, t: float) -> tuple[int, int]:
     junk_mission = [
         b"\xff\xfe garbage",
         b"[1, 2, 3]",
-        json.dumps({"v": 2, "type": "estop", "sender": "x", "t": t, "seq": 1}).encode(),
+        json.dumps({"v": 1, "type": "estop", "sender": "x", "t": t, "seq": 1}).encode(),
         b'{"v": 1, "type": "start", "sender": "x", "t": 1.7e9, "seq": 1, "id": "m",'
         b' "start_t": NaN, "mission_yaml": ""}',
         json.dumps({"v": 1, "type": "estop", "sender": "bad sender!", "t": t,

@@ -141,7 +141,8 @@ def _start_during(monkeypatch, robot: str, interrupt: FL.Message):
 
 
 def test_an_estop_during_a_starts_build_is_not_undone(monkeypatch) -> None:
-    d, fake, bus, now = _start_during(monkeypatch, "r1", FL.EStopMsg("op", time.time(), 7))
+    d, fake, bus, now = _start_during(monkeypatch, "r1",
+                                      FL.EStopMsg("op", time.time(), 7, id="estop-op-1"))
     try:
         assert d.estopped and d.role is None and bus.states()[-1].mode == "estop"
         # nothing after the E_STOP, and no motor enable either
@@ -153,9 +154,11 @@ def test_an_estop_during_a_starts_build_is_not_undone(monkeypatch) -> None:
         control(d, FL.StartMsg("cli", now, 1, "m-1", now + 0.01, TEXT))
         sip(d, time.time() + 0.05, *MISSION.robots[0].start)
         assert d.estopped and fake.commands()[-1] == ("e_stop",)
-        # Only a start sent after the e-stop clears it.
+        # A new start that does not name the e-stop is refused; one that names it clears it.
         t = time.time()
         control(d, FL.StartMsg("cli", t, 8, "m-2", t + 0.01, TEXT))
+        assert d.estopped and "e-stop estop-op-1 is latched" in bus.events()[-1].text
+        control(d, FL.StartMsg("cli", t, 9, "m-3", t + 0.01, TEXT, clears=("estop-op-1",)))
         sip(d, t + 0.1, *MISSION.robots[0].start)
         assert not d.estopped and fake.commands()[-1][0] == "vel"
     finally:

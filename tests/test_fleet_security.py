@@ -317,6 +317,34 @@ def test_the_fleet_cli_refuses_exposure_and_non_operators_before_sending(
         assert "'viewer''s, not an operator's" in err, err
 
 
+def test_endpoint_overrides_keep_the_security_section_or_are_refused(
+        keys: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """Before: `p3dx daemon CONFIG --listen tcp/... --connect tcp/...` dropped the config's
+    security section and ran "no security (loopback)"; with --listen tls/... it failed
+    after connecting to the robot. Now: refused before anything connects (no robot listens
+    at the config's URL: an attempt to connect would fail differently, exit 1), or kept."""
+    import argparse
+
+    from p3dx.tools.daemon import _with_overrides
+
+    (port,) = free_ports(1)
+    path = _daemon_yaml(tmp_path, url=f"socket://127.0.0.1:{port}",
+                        zenoh={"listen": ["tls/127.0.0.1:7447"]}, security=_section(keys, "r1"))
+    for option in (["--listen", "tcp/127.0.0.1:7450"], ["--connect", "tcp/127.0.0.1:7450"],
+                   ["--listen", "tls/127.0.0.1:7450", "--connect", "tcp/127.0.0.1:7451"]):
+        assert main(["daemon", str(path), *option]) == 2, option
+        err = capsys.readouterr().err
+        assert "with security every endpoint is tls/" in err and "tcp/127.0.0.1:745" in err, err
+    cfg = _with_overrides(FL.load_daemon_config(path), argparse.Namespace(
+        url=None, listen=["tls/127.0.0.1:7450"], connect=["tls/127.0.0.1:7451"]))
+    assert cfg.bus.security is not None and cfg.bus.security.identity == "r1"
+    assert cfg.bus.listen == ("tls/127.0.0.1:7450",) and cfg.bus.connect == ("tls/127.0.0.1:7451",)
+    # Without a security section, an override off loopback is refused as in a file.
+    plain = _daemon_yaml(tmp_path, url=f"socket://127.0.0.1:{port}")
+    assert main(["daemon", str(plain), "--listen", "tcp/10.0.0.11:7447"]) == 2
+    assert "is not loopback" in capsys.readouterr().err
+
+
 # ---------------------------------------------------------------------------------------------
 # Real Zenoh sessions on loopback TLS: who gets through
 

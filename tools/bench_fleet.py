@@ -204,7 +204,8 @@ class FleetHarness:
             path.write_text(yaml.safe_dump(cfg, sort_keys=False))
             self.configs[name] = path
         self.fleet_config.write_text(yaml.safe_dump(
-            {"fleet": self.fleet, "zenoh": {"connect": self.endpoints}}, sort_keys=False))
+            {"fleet": self.fleet, "robots": self.names, "zenoh": {"connect": self.endpoints}},
+            sort_keys=False))
         for name in self.names:
             self.procs[name] = _Proc(name, [sys.executable, "-m", "p3dx", "daemon",
                                             str(self.configs[name])],

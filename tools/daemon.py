@@ -18,6 +18,7 @@ import argparse
 import logging
 import math
 import queue
+import secrets
 import signal
 import sys
 import threading
@@ -93,6 +94,15 @@ class Daemon(MissionWorker):
         self.outside: tuple[str, str, float] | None = None
         self.mode = "idle"
         self.estopped = False
+        from p3dx.fleet.latch import EStopLatch, StartLedger
+
+        #: the e-stops this daemon knows (latched until a start names them) and the starts
+        #: it received (a superseded one never runs again); see `p3dx.fleet.latch`
+        self.latch = EStopLatch()
+        self.starts = StartLedger()
+        #: this process among daemons of the same robot name (random) and its start
+        self.instance = secrets.token_hex(6)
+        self._born = time.monotonic()
         # Starts received and not yet installed (id -> ref), and the ids an e-stop or a stop
         # cancelled: an e-stop wins over every start received before it, even one whose
         # controllers are still being built, and over copies of it re-sent later.
@@ -332,7 +342,8 @@ class Daemon(MissionWorker):
             rejected=self.counters.total_rejected,
             error=(self.fault or self.counters.last_error or self._outside_text()
                    or "")[:FL.MAX_TEXT] or None,
-            battery_v=battery_v, robots=self.mission_robots)
+            battery_v=battery_v, robots=self.mission_robots, estop=self.latch.latest,
+            instance=self.instance, up_s=round(time.monotonic() - self._born, 3))
         self.bus.publish(FL.state_key(self.cfg.fleet, self.name), FL.encode(msg))
         return msg
 
@@ -455,7 +466,8 @@ class Daemon(MissionWorker):
         record = {"robot": self.name, "type": msg.type, "sender": msg.sender, "t": msg.t,
                   "seq": msg.seq, "t_rx": t_rx}
         if isinstance(msg, FL.EStopMsg):
-            self.estop(msg.reason or f"from {msg.sender}", ref)
+            record.update(id=msg.id)
+            self.on_estop(msg.id, msg.reason or f"from {msg.sender}", ref)
         elif isinstance(msg, FL.StopMsg):
             with self._lock:
                 ours = msg.id is None or msg.id == self.mission_id or msg.id in self._pending
@@ -466,13 +478,18 @@ class Daemon(MissionWorker):
         elif isinstance(msg, FL.StartMsg):
             with self._lock:
                 cancelled = self._cancelled.get(msg.id)
-                if cancelled is None:
+                refusal = self.starts.refusal(msg.id, msg.sender, msg.t) \
+                    or self._latched_refusal(msg)
+                if cancelled is None and refusal is None:
+                    self.starts.received(msg.id, msg.sender, msg.t)
                     self._pending[msg.id] = ref
-            if cancelled is None:
-                self._work.put((msg.type, (msg, ref)))
-            else:
+            if cancelled is not None:
                 self._refuse(f"mission {msg.id}: cancelled by the {cancelled} received after "
                              "it; start a new mission", ref)
+            elif refusal is not None:
+                self._refuse(refusal, ref)
+            else:
+                self._work.put((msg.type, (msg, ref)))
         else:
             self._work.put((msg.type, (msg, ref)))
         if isinstance(msg, FL.StartMsg):
@@ -504,15 +521,55 @@ class Daemon(MissionWorker):
             self._reject(err, "link", 0)
             self.event("warning", err.text)
 
-    def estop(self, reason: str, ref: str | None = None) -> None:
+    def _latched_refusal(self, msg: Any) -> str | None:
+        """Why start ``msg`` may not clear the e-stop latched here (lock held)."""
+        if self.latch.allows(msg.clears):
+            return None
+        return (f"mission {msg.id}: e-stop {self.latch.latched} is latched here; a start "
+                "clears only the e-stops it names (p3dx fleet start names those the robots' "
+                "states carry)")
+
+    def on_estop(self, estop_id: str, reason: str, ref: str | None = None) -> None:
+        """An e-stop from an operator: latched if new; a copy of a known one is answered and
+        changes nothing (re-sent copies, replays: an e-stop is known by its id, not by when
+        it was stamped)."""
         with self._lock:
+            status = self.latch.status(estop_id)
+            by = self.latch.cleared_by(estop_id)
+        if status == "new":
+            self.estop(reason, ref, estop_id)
+        elif status == "latched":
+            self.event("warning", f"E-STOP {estop_id} ({reason}): latched", ref)
+        else:
+            self.event("info", f"e-stop {estop_id}: cleared by start {by} since; not latched "
+                               "again", ref)
+
+    def estop(self, reason: str, ref: str | None = None, estop_id: str | None = None) -> None:
+        from p3dx.fleet import new_id
+
+        with self._lock:
+            if not self.latch.latch(estop_id or new_id(f"{self.name}-estop")):
+                return  # known already: latched or cleared since
             self._cancel("e-stop")
             self.estopped = True
             self._end_mission("estop", reason)
             self.mode = "estop"
             self.last_cmd = (0.0, 0.0)
             self.robot.e_stop()
-        self.event("warning", f"E-STOP ({reason})", ref)
+            latched = self.latch.latched
+        self.event("warning", f"E-STOP {latched} ({reason})", ref)
+
+    def _learn_estop(self, msg: Any) -> None:
+        """A peer's state carries an e-stop this daemon does not know: it was away when it
+        was issued (cut off, restarted): latched now, before anything else of that state is
+        used. Never clears one."""
+        if msg.estop is None:
+            return
+        with self._lock:
+            new = self.latch.status(msg.estop) == "new"
+        if new:
+            self.estop(f"e-stop {msg.estop} learned from {msg.sender}'s state: issued while "
+                       "this daemon was away", None, msg.estop)
 
     def stop(self, reason: str, ref: str | None = None, *, mission: str | None = None,
              cancel: bool = True) -> None:
@@ -540,6 +597,7 @@ class Daemon(MissionWorker):
             if msg.sender != FL.robot_of_key(key):
                 raise FL.MessageError("sender", f"state from {msg.sender} on {key}")
             FL.authorize(self.cfg.bus.security, msg)  # a robot of the fleet's
+            self._learn_estop(msg)  # before the state is used, whatever its clock says
             FL.check_fresh(msg, t_rx, max_skew_s=self.cfg.max_clock_skew_s)
             if msg.t_sip > t_rx + self.cfg.max_clock_skew_s:
                 raise FL.MessageError("clock", "leader state measured in the future")
@@ -591,13 +649,20 @@ class Daemon(MissionWorker):
         from p3dx import fleet as FL
         from p3dx.fleet.restarts import outside_notice
 
-        if self.role is not None:
-            return
         try:
             msg = FL.decode(payload, FL.MAX_STATE_BYTES)
             if not isinstance(msg, FL.StateMsg) or msg.sender != FL.robot_of_key(key):
                 return
             FL.authorize(self.cfg.bus.security, msg)
+        except FL.MessageError:
+            return
+        if msg.instance == self.instance:
+            return  # this daemon's own state
+        # Whatever its clock says: an e-stop learned late is still an e-stop.
+        self._learn_estop(msg)
+        if self.role is not None:
+            return
+        try:
             FL.check_fresh(msg, t_rx, max_skew_s=self.cfg.max_clock_skew_s, max_age_s=2.0)
         except FL.MessageError:
             return
@@ -698,10 +763,13 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _with_overrides(cfg: Any, args: argparse.Namespace) -> Any:
-    """The config with --url, --listen, --connect in place of its own (checked as in a file)."""
+    """The config with --url, --listen, --connect in place of its own, checked as in a file
+    and keeping its security section: with security every endpoint given must be tls/, and
+    without it every endpoint loopback (ConfigError, before anything connects)."""
     import dataclasses
 
-    from p3dx.fleet import parse_bus_config
+    from p3dx.fleet import ConfigError, parse_bus_config
+    from p3dx.fleet.security import SecurityError, check_exposure
 
     if getattr(args, "url", None):
         cfg = dataclasses.replace(cfg, url=args.url)
@@ -710,7 +778,14 @@ def _with_overrides(cfg: Any, args: argparse.Namespace) -> Any:
         given = {"mode": cfg.bus.mode, "multicast_scouting": cfg.bus.multicast_scouting,
                  "listen": list(listen or cfg.bus.listen),
                  "connect": list(connect or cfg.bus.connect)}
-        cfg = dataclasses.replace(cfg, bus=parse_bus_config(given, "command line", "zenoh"))
+        bus = dataclasses.replace(parse_bus_config(given, "command line", "zenoh"),
+                                  security=cfg.bus.security)
+        try:
+            check_exposure(bus.listen, bus.connect, bus.multicast_scouting, bus.mode,
+                           bus.security, f"{cfg.source} with --listen/--connect")
+        except SecurityError as exc:
+            raise ConfigError(str(exc)) from None
+        cfg = dataclasses.replace(cfg, bus=bus)
     return cfg
 
 

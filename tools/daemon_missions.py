@@ -84,6 +84,7 @@ class MissionWorker:
                     self.mission_id = msg.id
                     self.mission_robots = None
                     self.mode = "idle"
+                    self._cleared(msg)
             if cancelled:
                 self._refuse_cancelled(msg.id, ref)
             else:
@@ -108,12 +109,19 @@ class MissionWorker:
         if replaced is not None:  # a new mission replaces whatever runs
             self.stop(f"new mission {msg.id}", cancel=False)
         with self._lock:
+            latched = None
             if self._taken_back(msg.id):  # cancelled while the old mission was stopped
                 cancelled = True
             else:
-                self._install(role, msg.id, data, mission, index, robot)
+                latched = self._latched_refusal(msg)  # an e-stop learned meanwhile
+                if latched is None:
+                    self._install(role, msg.id, data, mission, index, robot)
+                    self._cleared(msg)
         if cancelled:
             self._refuse_cancelled(msg.id, ref)
+            return
+        if latched is not None:
+            self._refuse(latched, ref)
             return
         if self.ros2 is not None:  # off the lock: the control step does not wait for it
             self.ros2.mission_started(mission, msg.start_t)
@@ -150,6 +158,13 @@ class MissionWorker:
             "duration_s": mission.duration_s, "t0_s": mission.t0_s,
             "robots": [r.name for r in mission.robots], "index": index,
             "start_t": role.start_t}, "p3dx.Mission")
+
+    def _cleared(self, msg: Any) -> None:
+        """Start ``msg`` is this daemon's mission now (lock held): the e-stops it names are
+        cleared, and every start received before it is superseded for good."""
+        self.latch.clear(msg.id, msg.clears)
+        self.starts.installed(msg.id)
+        self.estopped = False
 
     def _taken_back(self, mission_id: str) -> bool:
         """Whether an e-stop or stop received after this start cancelled it (lock held);

@@ -122,12 +122,40 @@ def config_path(args: argparse.Namespace) -> Path | None:
 
 def resolve(args: argparse.Namespace) -> tuple[str, Any]:
     """Fleet name and BusConfig from the fleet config (see `config_path`) and the options."""
+    fleet, bus, _robots = resolve_fleet(args)
+    return fleet, bus
+
+
+def _robot_list(data: dict[str, Any], path: Path) -> tuple[str, ...] | None:
+    """The fleet's robots as its file names them: ``robots:``, else ``security.robots``."""
+    from p3dx.fleet import NAME_RE
+
+    robots = data.get("robots")
+    sec = data.get("security")
+    sec_robots = sec.get("robots") if isinstance(sec, dict) else None
+    if robots is None:
+        robots = sec_robots
+    if robots is None:
+        return None
+    if not isinstance(robots, list) or not robots \
+            or not all(isinstance(r, str) and NAME_RE.fullmatch(r) for r in robots):
+        raise ToolError(f"{path}: robots: expected a list of robot names, got {robots!r}")
+    if sec_robots is not None and set(map(str, sec_robots)) != set(robots):
+        raise ToolError(f"{path}: robots: {', '.join(robots)} differ from security.robots "
+                        f"({', '.join(map(str, sec_robots))})")
+    return tuple(robots)
+
+
+def resolve_fleet(args: argparse.Namespace) -> tuple[str, Any, tuple[str, ...] | None]:
+    """Fleet name, BusConfig and the fleet's robots (None: the config does not list them)
+    from the fleet config (see `config_path`) and the options."""
     from p3dx.fleet import BusConfig, ConfigError, parse_bus_config, parse_daemon_config
     from p3dx.fleet.config import with_security
 
     fleet = None
     bus = BusConfig()
     security, base = None, Path(".")
+    robots: tuple[str, ...] | None = None
     path = config_path(args)
     if path is not None and not (args.fleet and args.connect):
         from p3dx.safe_yaml import load_file
@@ -141,12 +169,13 @@ def resolve(args: argparse.Namespace) -> tuple[str, Any]:
                                 d.bus.multicast_scouting)
             else:
                 if not isinstance(data, dict) or set(data) - {"fleet", "zenoh", "security",
-                                                              "demo"}:
-                    raise ToolError(f"{path}: expected a mapping with fleet, zenoh and "
-                                    "security (or a daemon config)")
+                                                              "robots", "demo"}:
+                    raise ToolError(f"{path}: expected a mapping with fleet, zenoh, robots "
+                                    "and security (or a daemon config)")
                 fleet = data.get("fleet")
                 bus = parse_bus_config(data.get("zenoh"), str(path))
             security, base = data.get("security"), path.parent
+            robots = _robot_list(data, path)
         except ConfigError as exc:
             raise ToolError(str(exc)) from None
     fleet = args.fleet or fleet
@@ -169,7 +198,7 @@ def resolve(args: argparse.Namespace) -> tuple[str, Any]:
         # Checked on what is used in the end: a --connect off loopback needs security too.
         return fleet, with_security(BusConfig(tuple(listen), tuple(connect), "peer",
                                               args.scouting or bus.multicast_scouting),
-                                    security, str(args.config or "--connect"), base)
+                                    security, str(args.config or "--connect"), base), robots
     except ConfigError as exc:
         raise ToolError(str(exc)) from None
 
@@ -177,15 +206,17 @@ def resolve(args: argparse.Namespace) -> tuple[str, Any]:
 class Watcher:
     """The fleet as seen from here: latest state per robot, events, acknowledgements."""
 
-    def __init__(self, bus: Any, fleet: str, out: Any = sys.stdout) -> None:
+    def __init__(self, bus: Any, fleet: str, out: Any = None) -> None:
         from p3dx import fleet as FL
 
         self.FL = FL
         self.bus = bus
         self.fleet = fleet
-        self.out = out
+        self.out = out if out is not None else sys.stdout  # the stdout of now, not of import
         self.states: dict[str, Any] = {}
         self.alive: set[str] = set()
+        #: the fleet's robots as its config lists them (None: not listed)
+        self.robots: tuple[str, ...] | None = None
         #: per control message (its ref), each robot's first answer: (level, text)
         self.answers: dict[str, dict[str, tuple[str, str]]] = {}
         self.events: list[tuple[str, str, str]] = []
@@ -272,26 +303,36 @@ class Watcher:
             while time.monotonic() < end and not (self.alive and self.alive <= set(self.states)):
                 self.changed.wait(max(0.0, end - time.monotonic()))
 
-    def send(self, msg: Any, robots: set[str], timeout: float) -> set[str]:
-        """Publish ``msg`` until each of ``robots`` acknowledged it; returns the silent ones."""
+    def send(self, msg: Any, robots: set[str], timeout: float, *,
+             also_seen: bool = False, at_least: float = 0.0) -> set[str]:
+        """Publish ``msg`` every 0.1 s until each of ``robots`` acknowledged it, for at most
+        ``timeout`` s; returns the silent ones. ``also_seen``: every robot seen meanwhile
+        must acknowledge too (added to ``robots``), and the sending lasts ``at_least`` s
+        (the liveliness of robots slow to be seen has that long to arrive)."""
         FL = self.FL
         ref = f"{msg.type}:{msg.sender}:{msg.seq}"
         payload = FL.encode(msg)
-        end = time.monotonic() + timeout
+        start = time.monotonic()
+        end = start + timeout
+
         def answered() -> set[str]:
             return set(self.answers.get(ref, {}))
 
+        def targets() -> set[str]:
+            if also_seen:
+                robots.update(self.alive, self.states)
+            return robots
+
+        def over() -> bool:
+            return targets() <= answered() and time.monotonic() - start >= at_least
+
         while True:
-            with self.changed:
-                missing = robots - answered()
-            if not missing:
-                return missing
             self.bus.publish(FL.mission_key(self.fleet), payload)
             with self.changed:
-                self.changed.wait_for(lambda: robots <= answered(), 0.1)
-                missing = robots - answered()
-            if not missing or time.monotonic() >= end:
-                return missing
+                self.changed.wait_for(over, 0.1)
+                missing = targets() - answered()
+                if over() or time.monotonic() >= end:
+                    return missing
 
     def verdict(self, what: str, msg: Any, robots: set[str], missing: set[str]) -> int:
         """Print who accepted ``msg``, who rejected it (with the reason) and who did not
@@ -337,13 +378,15 @@ def _open(args: argparse.Namespace) -> tuple[Any, Watcher, str]:
     require("zenoh", "fleet")
     from p3dx.fleet import Bus
 
-    fleet, bus_cfg = resolve(args)
+    fleet, bus_cfg, robots = resolve_fleet(args)
     _operator(bus_cfg, args.action)
     try:
         bus = Bus(fleet, bus_cfg)
     except Exception as exc:  # zenoh.ZError
         raise ToolError(f"zenoh: {_zenoh_error(exc)}") from None
-    return bus, Watcher(bus, fleet), fleet
+    w = Watcher(bus, fleet)
+    w.robots = robots
+    return bus, w, fleet
 
 
 class LiveTable:
@@ -502,21 +545,10 @@ def run(args: argparse.Namespace) -> int:
 
         return fleet_demo.run(args)
     bus, w, fleet = _open(args)
-    FL = w.FL
     try:
         sender = _sender(bus)
         if args.action in ("stop", "estop"):
-            cls = FL.EStopMsg if args.action == "estop" else FL.StopMsg
-            msg = cls(sender, time.time(), 1, reason=f"p3dx fleet {args.action}")
-            # At once to whoever hears it, then again until every robot seen answered.
-            w.bus.publish(FL.mission_key(fleet), FL.encode(msg))
-            w.settle(0.3)
-            robots = set(w.alive)
-            if not robots:
-                print(f"{args.action}: no robot of fleet {fleet} seen (sent anyway)")
-                return 1
-            missing = w.send(msg, robots, args.timeout)
-            return w.verdict(args.action, msg, robots, missing)
+            return _stop_every_robot(args, w, sender)
         if args.action == "status":
             w.settle(0.5)
             with w.lock:
@@ -547,6 +579,34 @@ def run(args: argparse.Namespace) -> int:
         return 130
     finally:
         bus.close()
+
+
+def _stop_every_robot(args: argparse.Namespace, w: Watcher, sender: str) -> int:
+    """Stop or e-stop: sent at once, then again every 0.1 s until every robot of the fleet's
+    config (and any other seen) acknowledged it or ``--timeout``; every robot that did not is
+    named (exit 1). An e-stop carries a new id: the daemons latch it, and tell each other of
+    it in their states (one that was away learns it from its peers before it drives)."""
+    FL = w.FL
+    if args.action == "estop":
+        msg: Any = FL.EStopMsg(sender, time.time(), 1, "p3dx fleet estop",
+                               FL.new_id(f"estop-{sender}"))
+    else:
+        msg = FL.StopMsg(sender, time.time(), 1, reason="p3dx fleet stop")
+    listed = w.robots is not None
+    robots = set(w.robots or ())
+    if not listed:
+        print(f"{args.action}: the fleet's robots are not listed in its config (robots: in "
+              f"the fleet file): sent to those seen within {args.timeout:g} s", flush=True)
+    missing = w.send(msg, robots, args.timeout, also_seen=True,
+                     at_least=0.0 if listed else args.timeout)
+    if not robots:
+        print(f"{args.action}: no robot of fleet {w.fleet} seen (sent anyway)")
+        return 1
+    code = w.verdict(args.action, msg, robots, missing)
+    if args.action == "estop":
+        print(f"estop: id {msg.id}, latched by every robot that got it (and learned by the "
+              "others from their peers) until a start clears it", flush=True)
+    return code
 
 
 def _running_mission(w: Watcher, timeout: float) -> tuple[str, list[Any]]:
@@ -624,9 +684,12 @@ def _start(args: argparse.Namespace) -> int:
             raise ToolFailure(f"robot(s) {', '.join(sorted(missing))} of the mission are not "
                             f"seen on fleet {fleet} (daemons running? endpoints right?); "
                             "--force starts anyway")
+        w.settle(min(1.0, args.timeout))  # the robots' states: the e-stops they carry
+        clears = _estops_seen(w)
         start_t = time.time() + args.delay
         mission_id = f"{mission.name}-{int(start_t * 1000) % 10**9}"
-        msg = FL.StartMsg(_sender(bus), time.time(), 1, mission_id, start_t, text, path.name)
+        msg = FL.StartMsg(_sender(bus), time.time(), 1, mission_id, start_t, text, path.name,
+                          clears)
         robots = set(names) - missing
         silent = w.send(msg, robots, args.timeout)
         print(f"mission {mission_id} ({mission.name}, {mission.duration_s:g} s, robots "
@@ -653,6 +716,18 @@ def _start(args: argparse.Namespace) -> int:
             return 130
     finally:
         bus.close()
+
+
+def _estops_seen(w: Watcher) -> tuple[str, ...]:
+    """The e-stops the robots' states carry (the latest each knows): a start names them to
+    clear them (a latched daemon starts nothing else); said when one is latched."""
+    with w.lock:
+        states = list(w.states.values())
+    ids = sorted({s.estop for s in states if s.estop})[-16:]
+    latched = sorted(s.sender for s in states if s.mode == "estop")
+    if latched:
+        print(f"start: clears the e-stop latched on {', '.join(latched)}", flush=True)
+    return tuple(ids)
 
 
 def load_mission_text(text: str, source: str) -> Any:

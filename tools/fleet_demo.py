@@ -191,7 +191,7 @@ def serve(args: argparse.Namespace) -> int:
             raise failed[0]
         tmp = path.with_name(path.name + ".tmp")
         tmp.write_text(yaml.safe_dump({
-            "fleet": FLEET, "zenoh": {"connect": endpoints},
+            "fleet": FLEET, "robots": names, "zenoh": {"connect": endpoints},
             "demo": {"pid": os.getpid(), "ready": True, "robots": names, "zenoh": list(endpoints),
                      "robot_tcp": [server.endpoints[i].tcp[1] for i in range(n)],  # type: ignore[index]
                      "logs": str(out_dir)}}, sort_keys=False))

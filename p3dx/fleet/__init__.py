@@ -23,11 +23,13 @@ The shell: :class:`Bus`, a Zenoh session with the fleet's key expressions
 ``p3dx/<fleet>/mission``). Zenoh is imported only when a bus is opened.
 
 Clocks. Every message carries its sender's wall-clock time (``time.time()``, s since the
-epoch). On one machine the daemons share that clock. Across machines the fleet assumes the
-computers' clocks are synchronised (NTP to a few ms, or PTP); a follower aligns the leader's
-state to its own SIP time with the sender's SIP timestamp, so a clock offset between two
-computers shows up as an alignment error of (offset x leader speed). States stamped more than
-``max_clock_skew_s`` in the receiver's future are rejected (a clock that is badly off).
+epoch). On one machine the daemons share that clock. Across machines a follower aligns the
+leader's state to its own SIP time with the sender's SIP timestamp, so a clock offset between
+two computers shows up as an alignment error of (offset x leader speed). States and starts
+stamped more than ``max_clock_skew_s`` in the receiver's future are rejected (a clock that is
+badly off). Stop and e-stop never depend on the clocks: an e-stop is known by its id (latched
+until a start names it in ``clears``), and each state carries the latest e-stop its daemon
+knows, so that a daemon that was away learns it from its peers.
 
 The package's modules: :mod:`~p3dx.fleet.messages`, :mod:`~p3dx.fleet.role`,
 :mod:`~p3dx.fleet.missions`, :mod:`~p3dx.fleet.config`, :mod:`~p3dx.fleet.security`,
@@ -72,6 +74,7 @@ from p3dx.fleet.messages import (
     encode,
     event_key,
     mission_key,
+    new_id,
     robot_of_key,
     state_key,
 )
@@ -146,6 +149,7 @@ __all__ = [
     "mission_data",
     "mission_from_text",
     "mission_key",
+    "new_id",
     "parse_bus_config",
     "parse_daemon_config",
     "robot_of_key",

@@ -42,10 +42,12 @@ class Bus:
         self._publishers: dict[str, Any] = {}
         self._lock = threading.Lock()
         self._closed = False
+        #: a partition, for tests on one computer: nothing sent or received while set
+        self.cut = False
 
     def publish(self, key: str, payload: bytes) -> None:
         with self._lock:
-            if self._closed:
+            if self._closed or self.cut:
                 return
             pub = self._publishers.get(key)
             if pub is None:
@@ -59,7 +61,8 @@ class Bus:
 
     def subscribe(self, key: str, handler: Handler) -> Any:
         def on_sample(sample: Any) -> None:
-            handler(sample.payload.to_bytes(), str(sample.key_expr), time.time())
+            if not self.cut:
+                handler(sample.payload.to_bytes(), str(sample.key_expr), time.time())
 
         sub = self.session.declare_subscriber(key, on_sample)
         self._entities.append(sub)
@@ -81,7 +84,7 @@ class Bus:
 
         def on_sample(sample: Any) -> None:
             name = robot_of_key(str(sample.key_expr))
-            if name is not None:
+            if name is not None and not self.cut:
                 handler(name, sample.kind == put)
 
         sub = self.session.liveliness().declare_subscriber(

@@ -7,14 +7,17 @@ import dataclasses
 import json
 import math
 import re
+import secrets
 import threading
 from collections import Counter
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
-#: protocol version of every message; a receiver rejects any other
-VERSION = 1
+#: protocol version of every message; a receiver rejects any other (2: e-stops carry an id,
+#: states the latest e-stop their robot knows and their daemon's instance, starts the e-stop
+#: they clear: safety messages that do not depend on the clocks agreeing)
+VERSION = 2
 
 #: the largest payloads accepted (bytes): a state is a few hundred bytes, a mission its YAML
 MAX_STATE_BYTES = 4096
@@ -107,6 +110,13 @@ class StateMsg:
     #: the robots of ``mission`` (leader first) while the sender is on it: a daemon that
     #: restarted learns from its peers that a mission it is in runs without it
     robots: tuple[str, ...] | None = None
+    #: the id of the latest e-stop the sender's daemon knows (latched or cleared since): a
+    #: daemon that does not know it was away when it was issued, and latches it
+    estop: str | None = None
+    #: the sender daemon's instance (random, one per process): two daemons of one robot name
+    #: tell each other apart; ``up_s`` how long it has run (its own monotonic clock)
+    instance: str | None = None
+    up_s: float | None = None
     type: str = "state"
 
 
@@ -123,7 +133,10 @@ class EventMsg:
 
 @dataclass(frozen=True)
 class StartMsg:
-    """Start the mission ``mission_yaml`` (the YAML text itself) at wall time ``start_t``."""
+    """Start the mission ``mission_yaml`` (the YAML text itself) at wall time ``start_t``.
+
+    ``clears``: the e-stops this start clears (the ids the operator saw in the robots'
+    states); a daemon latched on an e-stop starts nothing that does not name it."""
 
     sender: str
     t: float
@@ -132,6 +145,7 @@ class StartMsg:
     start_t: float
     mission_yaml: str
     source: str = ""
+    clears: tuple[str, ...] = ()
     type: str = "start"
 
 
@@ -145,12 +159,21 @@ class StopMsg:
     type: str = "stop"
 
 
+def new_id(prefix: str) -> str:
+    """An id no other message has (random, not from a clock): ``<prefix>-<16 hex digits>``."""
+    return f"{prefix[:100]}-{secrets.token_hex(8)}"
+
+
 @dataclass(frozen=True)
 class EStopMsg:
+    """Emergency stop, latched by every daemon until a start that names ``id`` in its
+    ``clears``. Its re-sent copies carry the same id; each e-stop a new one."""
+
     sender: str
     t: float
     seq: int
     reason: str = ""
+    id: str = dataclasses.field(default_factory=lambda: new_id("estop"))
     type: str = "estop"
 
 
@@ -293,6 +316,20 @@ class _Check:
                                              "(letters, digits, _ and -)")
         return tuple(value)
 
+    def ids(self, key: str, max_len: int) -> tuple[str, ...]:
+        """An optional list of at most ``max_len`` ids (empty when absent)."""
+        value = self._get(key, False)
+        if value is None:
+            return ()
+        if not isinstance(value, list) or not all(isinstance(v, str) for v in value):
+            raise MessageError("schema", f"{self.kind}.{key}: expected a list of ids")
+        if len(value) > max_len:
+            raise MessageError("range", f"{self.kind}.{key}: more than {max_len} ids")
+        for v in value:
+            if not ID_RE.fullmatch(v):
+                raise MessageError("schema", f"{self.kind}.{key}: {v[:40]!r} is not an id")
+        return tuple(value)
+
     def mapping(self, key: str) -> dict[str, Any]:
         value = self._get(key, True)
         if not isinstance(value, dict):
@@ -354,7 +391,10 @@ def _decode_fields(obj: dict[str, Any], kind: str) -> Message:
                 "rejected": c.integer("rejected", 0, 2**63),
                 "error": c.text("error", MAX_TEXT, required=False),
                 "battery_v": c.number("battery_v", 0.0, 100.0, required=False),
-                "robots": c.names("robots", MAX_MISSION_ROBOTS)}
+                "robots": c.names("robots", MAX_MISSION_ROBOTS),
+                "estop": c.text("estop", 128, required=False, pattern=ID_RE),
+                "instance": c.text("instance", 64, required=False, pattern=ID_RE),
+                "up_s": c.number("up_s", 0.0, 1.0e10, required=False)}
         if t_sip > head["t"] + 1.0:  # type: ignore[operator]
             raise MessageError("range", "state.t_sip: measured after it was sent")
     elif kind == "event":
@@ -365,12 +405,14 @@ def _decode_fields(obj: dict[str, Any], kind: str) -> Message:
         body = {"id": c.text("id", 128, pattern=ID_RE),
                 "start_t": c.number("start_t", _T_MIN, _T_MAX),
                 "mission_yaml": c.text("mission_yaml", MAX_MISSION_YAML),
-                "source": c.text("source", 256, required=False) or ""}
+                "source": c.text("source", 256, required=False) or "",
+                "clears": c.ids("clears", 16)}
     elif kind == "stop":
         body = {"id": c.text("id", 128, required=False, pattern=ID_RE),
                 "reason": c.text("reason", MAX_TEXT, required=False) or ""}
     elif kind == "estop":
-        body = {"reason": c.text("reason", MAX_TEXT, required=False) or ""}
+        body = {"reason": c.text("reason", MAX_TEXT, required=False) or "",
+                "id": c.text("id", 128, pattern=ID_RE)}
     else:
         body = {"id": c.text("id", 128, pattern=ID_RE),
                 "t_s": c.number("t_s", 0.0, 1.0e6),
@@ -384,14 +426,16 @@ def _decode_fields(obj: dict[str, Any], kind: str) -> Message:
 
 def check_fresh(msg: Message, now: float, *, max_skew_s: float = 1.0,
                 max_age_s: float = 10.0) -> None:
-    """Receiver-side time checks: a message stamped in the future beyond the clock skew the
-    fleet allows (a clock that is off) or older than ``max_age_s`` (held up somewhere) is
-    rejected with reason ``clock``. Stop and e-stop are never too old: late is still safe."""
+    """Receiver-side time checks of the messages whose meaning is a time (a state's SIP, a
+    start's start time, a formation change): one stamped in the future beyond the clock skew
+    the fleet allows (a clock that is off) or older than ``max_age_s`` (held up somewhere)
+    is rejected with reason ``clock``. Stop and e-stop are never checked against a clock:
+    early or late, a stop is safe; they are told apart by their ids, not their times."""
+    if isinstance(msg, StopMsg | EStopMsg):
+        return
     if msg.t > now + max_skew_s:
         raise MessageError("clock", f"{msg.type} from {msg.sender} stamped "
                                     f"{msg.t - now:.3f} s in the future (clocks not in sync?)")
-    if isinstance(msg, StopMsg | EStopMsg):
-        return
     if now - msg.t > max_age_s:
         raise MessageError("clock", f"{msg.type} from {msg.sender} is {now - msg.t:.1f} s old")
 
