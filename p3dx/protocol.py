@@ -1317,7 +1317,7 @@ class Decoder:
     receiver). One whose count and 16-bit checksum match by chance (about 1 in 65,536 false
     headers in random bytes) is accepted, and the up to 255 bytes it spans, real frames
     included, are taken as its data: inherent to the protocol. The driver never acts on such a
-    SIP (`p3dx.sip_check`). The result
+    SIP (`p3dx.driver.sip_check`). The result
     depends only on the bytes, not on how they were chunked. A checksum-valid frame whose data
     does not parse (a SIP too short for its sonar count, say) is counted as ``malformed`` and
     given as an ``Unknown`` (or ``RawCommand``) so that nothing is lost.

@@ -15,12 +15,12 @@ from hypothesis import strategies as st
 
 from p3dx import calibration as C
 from p3dx import protocol as P
+from p3dx.calibration.session import drive, emulated_robot, prepare, run_excitation
 from p3dx.control.model import THETA_PAPER, steady_state
 from p3dx.emulator import Faults, RobotSpec, Server, World
 from p3dx.log import LogWriter, read
 from p3dx.params import builtin_params, load_params
 from p3dx.tools import cli
-from p3dx.tools.calibrate import LockstepLink, drive, prepare, run_excitation
 
 PARAMS = builtin_params("p3dx-sh")
 DEG = math.pi / 180
@@ -181,9 +181,8 @@ def test_calibrate_a_robot_over_tcp_then_its_log(tmp_path: Path,
 
 def test_latency_is_found_from_the_residual() -> None:
     builder = C.RecordingBuilder("robot")
-    link = LockstepLink(Faults(velocity_noise_mps=NOISE, latency_s=0.02), 4, builder)
-    link.connect()
-    run_excitation(link, "2x2", quick=True, progress=False, on_marker=builder.marker)
+    link = emulated_robot(Faults(velocity_noise_mps=NOISE, latency_s=0.02), 4, builder)
+    run_excitation(link, "2x2", quick=True, on_marker=builder.marker)
     link.close()
     cal = C.calibrate(builder.build(), PARAMS)
     # 20 ms each way: the command acts 40 ms after the SIP it answers was measured.
@@ -201,16 +200,15 @@ def test_shaped_setpoints_are_the_firmwares() -> None:
     """Rebuilt from the bytes the driver sent, the setpoints equal the emulated firmware's at
     every SIP: ramps at limits changed mid-run, sign changes, STOP, motors off and on."""
     builder = C.RecordingBuilder("robot")
-    link = LockstepLink(Faults(), 0, builder)
-    link.connect()
+    link = emulated_robot(Faults(), 0, builder)
     link.enable_motors()
-    fw = link.world.firmwares[0]
+    fw = link.lockstep.world.firmwares[0]
     rng = np.random.default_rng(3)
     seen = []
     v = w = 0.0
     for k in range(160):
         link.wait_state()
-        seen.append((link.now, *fw.setpoints))
+        seen.append((link.clock(), *fw.setpoints))
         if k % 40 == 5:
             link.set_limits(trans_accel=rng.uniform(0.2, 2.0), trans_decel=rng.uniform(0.2, 2.0),
                             rot_accel=rng.uniform(0.5, 5.0), rot_decel=rng.uniform(0.5, 5.0))
@@ -380,10 +378,9 @@ class _InterruptedRunner:
 
 
 def test_an_interrupt_stops_the_robot() -> None:
-    link = LockstepLink(Faults(), 0, C.RecordingBuilder("robot"))
-    link.connect()
+    link = emulated_robot(Faults(), 0, C.RecordingBuilder("robot"))
     prepare(link)
-    fw = link.world.firmwares[0]
+    fw = link.lockstep.world.firmwares[0]
     assert fw.motors_enabled and fw.accelerations == pytest.approx(
         (PARAMS.trans_accel_top_mps2,) * 2 + (PARAMS.rot_accel_top_radps2,) * 2, rel=1e-3)
     with pytest.raises(KeyboardInterrupt):
@@ -398,9 +395,8 @@ def test_an_interrupt_stops_the_robot() -> None:
 def test_a_log_without_raw_bytes_uses_the_command_topic(tmp_path: Path) -> None:
     """`Robot` also logs each decoded command; a log cut down to those fits the same."""
     builder = C.RecordingBuilder("robot")
-    link = LockstepLink(Faults(velocity_noise_mps=NOISE), 2, builder)
-    link.connect()
-    run_excitation(link, "2x2", quick=True, progress=False, on_marker=builder.marker)
+    link = emulated_robot(Faults(velocity_noise_mps=NOISE), 2, builder)
+    run_excitation(link, "2x2", quick=True, on_marker=builder.marker)
     full = builder.build()
     path = tmp_path / "commands-only.mcap"
     with LogWriter(path) as w:

@@ -30,7 +30,7 @@ from p3dx.driver import (
     State,
 )
 from p3dx.emulator import Faults, RobotSpec, World
-from p3dx.firmware import Firmware
+from p3dx.emulator.firmware import Firmware
 from p3dx.params import builtin_params
 
 SH = builtin_params("p3dx-sh")
@@ -874,7 +874,7 @@ _START = st.tuples(st.integers(0, 0x7FFF), st.integers(0, 0x7FFF), st.integers(0
 def test_odometry_integrates_unwrapped_counter_deltas(steps, start, signed_heading, flag_bit15):
     # The integrator alone, with steps up to an eighth of the counter range (far beyond what
     # a robot does in a cycle: the driver's false-frame guard would drop those SIPs).
-    from p3dx.odometry import Odometry
+    from p3dx.driver.odometry import Odometry
 
     odo = Odometry()
 

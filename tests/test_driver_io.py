@@ -24,8 +24,8 @@ import pytest
 from p3dx import log as plog
 from p3dx import protocol as P
 from p3dx.driver import CommandTimeout, ConnectError, Event, Lost, Reconnected, Robot
+from p3dx.driver.robot import _open_error
 from p3dx.emulator import RobotSpec, Server, World
-from p3dx.link import _open_error
 from p3dx.paths import fixture
 from p3dx.tools import cli
 

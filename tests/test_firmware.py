@@ -12,7 +12,7 @@ from hypothesis import strategies as st
 
 from p3dx import protocol as P
 from p3dx.control.model import step as model_step
-from p3dx.firmware import Firmware, beam_range
+from p3dx.emulator.firmware import Firmware, beam_range
 from p3dx.params import builtin_params
 
 PRM = builtin_params("p3dx-sh")

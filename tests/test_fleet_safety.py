@@ -240,8 +240,8 @@ def test_a_leader_whose_link_was_severed_stops_its_followers(tmp_path) -> None:
     import math
 
     from p3dx.emulator import RobotSpec, Server, World
-    from p3dx.faults import Faults
-    from p3dx.fleet_run import axle_start
+    from p3dx.emulator.faults import Faults
+    from p3dx.mission.runner import axle_start
     from p3dx.tools.bench_fleet import free_ports, mission_text
     from p3dx.tools.daemon import Daemon
 

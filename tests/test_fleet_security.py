@@ -428,7 +428,7 @@ class SecureFleet:
 
     def __init__(self, keys: Path, workdir: Path) -> None:
         from p3dx.emulator import RobotSpec, Server
-        from p3dx.fleet_run import axle_start
+        from p3dx.mission.runner import axle_start
         from p3dx.params import builtin_params
         from p3dx.tools.bench_fleet import RecordingWorld
 

@@ -14,7 +14,7 @@ import pytest
 from p3dx.control.latency import LatencyEstimator
 from p3dx.control.mission import load_mission
 from p3dx.emulator import Faults
-from p3dx.fleet_run import LockstepFleet
+from p3dx.mission.runner import LockstepFleet
 from p3dx.paths import mission_file
 
 

@@ -620,7 +620,11 @@ def test_a_lockstep_run_log_is_on_its_virtual_clock(tmp_path: Path) -> None:
     offset = _formation_clock(records)
     # the mission's first step follows the handshake; after it, one clock for both
     assert 0.0 < offset.min() < 2.0 and offset.max() - offset.min() < 1e-6
+    # the robots record themselves as in real time (one shape per topic): a pose per state,
+    # at the SIP's time, and the protocol commands sent
     pose_times = [r.t for r in records if r.topic == "/r2/pose"]
-    command_times = [r.t for r in records if r.topic == "/r2/command"]
-    formation_times = [r.t for r in records if r.topic == "/mission/formation"]
-    assert pose_times == command_times == formation_times
+    state_times = [r.t for r in records if r.topic == "/r2/state"]
+    assert len(pose_times) > 20 and pose_times == state_times
+    commands = [r.data for r in records if r.topic == "/r2/command"]
+    assert commands and all("name" in c and "fields" in c for c in commands)
+    assert {"/r2/raw/rx", "/r2/raw/tx", "/r2/sip", "/tf"} <= {r.topic for r in records}

@@ -19,12 +19,12 @@ from hypothesis import strategies as st
 
 from p3dx.control.mission import MissionError, load_mission
 from p3dx.driver import ConnectError, Robot
+from p3dx.driver.urls import UrlError, check_url
 from p3dx.emulator import RobotSpec, Server, World
 from p3dx.log import LogWriter
 from p3dx.paths import fixture
 from p3dx.tools import cli
 from p3dx.tools.run import _versus_paper
-from p3dx.urls import UrlError, check_url
 
 MISSION = fixture("missions", "sim-circle.yaml").read_text()
 

@@ -215,7 +215,7 @@ def test_pair_mission_gives_the_followers_row_of_the_whole_formation() -> None:
 def test_axle_start_and_offset_point_are_inverse(x: float, y: float, yaw: float, a: float) -> None:
     from types import SimpleNamespace
 
-    from p3dx.fleet_run import axle_start, offset_state
+    from p3dx.mission.runner import axle_start, offset_state
 
     ax, ay, ayaw = axle_start((x, y, yaw), a)
     state = SimpleNamespace(x=ax, y=ay, yaw=ayaw, v=0.3, w=-0.2)  # what a RobotState offers

@@ -17,7 +17,7 @@ from hypothesis import strategies as st
 
 from p3dx import protocol as P
 from p3dx.emulator import Faults, RobotSpec, Server, World
-from p3dx.pacing import FTDI_PAYLOAD_BYTES, FrameCutter, Pipe, UsbTimer, wire_time
+from p3dx.emulator.pacing import FTDI_PAYLOAD_BYTES, FrameCutter, Pipe, UsbTimer, wire_time
 
 BT_9600 = 10 / 9600  # one byte at 9600 baud, 8N1
 
@@ -280,7 +280,7 @@ def test_driver_asks_for_low_latency_and_info_reports_it(tmp_path, capsys) -> No
     import argparse
     import json
 
-    from p3dx.link import Robot
+    from p3dx.driver import Robot
     from p3dx.tools import info
 
     world = World(1)

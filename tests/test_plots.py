@@ -68,14 +68,14 @@ def test_the_calibration_residuals_say_which_is_u_and_which_omega() -> None:
     import matplotlib.pyplot as plt
 
     from p3dx import calibration as C
+    from p3dx.calibration.session import emulated_robot, run_excitation
     from p3dx.emulator import Faults
     from p3dx.params import builtin_params
-    from p3dx.tools.calibrate import LockstepLink, figure_fit, run_excitation
+    from p3dx.tools.calibrate import figure_fit
 
     builder = C.RecordingBuilder("robot")
-    link = LockstepLink(Faults(velocity_noise_mps=0.005), 1, builder)
-    link.connect()
-    run_excitation(link, "2x2", quick=True, progress=False, on_marker=builder.marker)
+    link = emulated_robot(Faults(velocity_noise_mps=0.005), 1, builder)
+    run_excitation(link, "2x2", quick=True, on_marker=builder.marker)
     cal = C.calibrate(builder.build(), builtin_params("p3dx-sh"), latency_s=0.0)
     fig = figure_fit(cal)
     try:
@@ -102,7 +102,7 @@ def daemon_logs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, object]:
     from p3dx import fleet as FL
     from p3dx.control.mission import load_mission
     from p3dx.emulator import RobotSpec, Server
-    from p3dx.fleet_run import axle_start
+    from p3dx.mission.runner import axle_start
     from p3dx.params import builtin_params
     from p3dx.paths import fixture
     from p3dx.tools.bench_fleet import RecordingWorld, free_ports, mission_text

@@ -60,7 +60,7 @@ from cyclonedds.topic import Topic  # noqa: E402
 from cyclonedds.util import duration  # noqa: E402
 
 from p3dx.emulator import RobotSpec, Server, World  # noqa: E402
-from p3dx.firmware import beam_range  # noqa: E402
+from p3dx.emulator.firmware import beam_range  # noqa: E402
 from p3dx.params import builtin_params  # noqa: E402
 
 # 50, 55, … 225 (+0..+4: the bridge, the mission, the daemon, the wall, read-only); ROS allows
@@ -837,7 +837,7 @@ def test_a_daemon_with_a_ros2_section_serves_its_robot_and_mission(
 
     from p3dx import fleet as FL
     from p3dx.control.mission import load_mission
-    from p3dx.fleet_run import axle_start
+    from p3dx.mission.runner import axle_start
     from p3dx.paths import fixture
 
     mission_file = Path(fixture("missions", "exp-line.yaml"))

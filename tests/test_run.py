@@ -126,7 +126,7 @@ def test_robot_urls_drive_robots_on_tcp() -> None:
     import threading
 
     from p3dx.emulator import RobotSpec, Server, World
-    from p3dx.fleet_run import axle_start
+    from p3dx.mission.runner import axle_start
 
     args = args_for("exp-line", duration=10.0, yes=True)  # placed as shown
     mission = run_tool.resolve_mission(args)
@@ -162,7 +162,7 @@ def test_missions_with_calibrated_theta_meet_the_robust_target(tmp_path) -> None
     """Issue 6: theta identified by p3dx calibrate on a robot whose true theta is off the
     paper's; the mission controller with that theta (plus latency and noise) meets 40 mm."""
     from p3dx.emulator import Faults
-    from p3dx.fleet_run import LockstepFleet, run_mission
+    from p3dx.mission.runner import LockstepFleet, run_mission
     from p3dx.params import load_params
 
     true_scale = (1.15, 0.85, 1.1, 0.9, 1.2, 0.8)
@@ -205,7 +205,7 @@ def test_a_longer_control_period_steps_on_every_kth_sip(tmp_path) -> None:
     args.mission = _mission_file(tmp_path, "exp-line", t0_s=0.2)
     mission = run_tool.resolve_mission(args)
     seen: list[float] = []
-    from p3dx import fleet_run as R
+    from p3dx.mission import runner as R
 
     fleet = R.LockstepFleet(mission)
     original = fleet.wait_cycle

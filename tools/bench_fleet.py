@@ -42,7 +42,7 @@ from p3dx import protocol as P
 from p3dx.control import formation as F
 from p3dx.control.mission import Mission, MissionController, load_mission, steady_mask
 from p3dx.emulator import RobotSpec, Server, World
-from p3dx.fleet_run import axle_start
+from p3dx.mission.runner import axle_start
 from p3dx.params import builtin_params
 from p3dx.paths import fixture
 from p3dx.tools.bench_goals import Goal, goal_lines, goals_json

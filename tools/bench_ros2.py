@@ -107,7 +107,7 @@ def _peer(seconds: float) -> int:
 def run(args: argparse.Namespace) -> int:
     require("cyclonedds", "ros2")
     os.environ.update(_env())  # before this process's first participant
-    from p3dx.link import Robot
+    from p3dx.driver import Robot
     from p3dx.ros2.node import RobotNode, Ros2Context
 
     cycles = 60 if args.quick else 300  # per robot and per figure

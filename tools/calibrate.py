@@ -35,6 +35,7 @@ from typing import Any
 
 import numpy as np
 
+from p3dx.calibration.session import emulated_robot, finish, run_excitation
 from p3dx.tools.cli import ToolError, ToolFailure
 
 DEFAULT_NOISE = 0.005
@@ -76,303 +77,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "file is then marked as not validated)")
     p.add_argument("--json", action="store_true", help="print the result as one JSON object")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
-
-
-# ---------------------------------------------------------------------------------------------
-# Links: what the excitation loop needs from a robot
-
-
-class LockstepLink:
-    """One emulated robot and a driver core on a virtual clock (the pattern of
-    `p3dx.fleet_run.LockstepFleet`, for one robot and with every byte recorded)."""
-
-    def __init__(self, faults: Any, seed: int, builder: Any, log: Any = None,
-                 name: str = "robot") -> None:
-        from p3dx.driver import DriverCore
-        from p3dx.emulator import RobotSpec, World
-        from p3dx.params import builtin_params
-
-        self.name = name
-        base = builtin_params("p3dx-sh")
-        self.world = World([RobotSpec(name=name, pose=(0.0, 0.0, 0.0), params=base,
-                                      faults=faults)], seed=seed)
-        self.driver = DriverCore(link="tcp")
-        self.builder = builder
-        self.log = log
-        self.now = 0.0
-        self._seen = 0
-
-    @property
-    def params(self) -> Any:
-        return self.driver.params
-
-    @property
-    def limits(self) -> Any:
-        return self.driver.limits
-
-    def _record_states(self, events: list[Any]) -> None:
-        from p3dx.driver import State
-
-        for ev in events:
-            if isinstance(ev, State):
-                st = ev.state
-                self.builder.state(st.t, st.seq, st.x, st.y, st.yaw, st.v, st.w,
-                                   st.motors_enabled)
-                if self.log is not None:
-                    log_state(self.log, self.name, st.t, st)
-
-    def _to_driver(self, data: bytes) -> None:
-        if data:
-            self.builder.rx(self.now, data)
-            if self.log is not None:
-                self.log.raw(self.name, "rx", self.now, data)
-            self._record_states(self.driver.feed(data, self.now))
-
-    def _flush(self) -> bool:
-        out = self.driver.poll(self.now)
-        if not out:
-            return False
-        self.builder.tx(self.now, out)
-        if self.log is not None:
-            self.log.raw(self.name, "tx", self.now, out)
-        self._to_driver(self.world.feed(0, out, self.now))
-        return True
-
-    def _run_until(self, done: Callable[[], bool], limit_s: float) -> None:
-        end = self.now + limit_s
-        fw = self.world.firmwares[0]
-        while not done():
-            t = min(self.world.next_deadline(), self.driver.next_deadline(), fw.next_deadline())
-            if t > end:
-                raise ToolFailure(f"lock-step: nothing happened for {limit_s} s of virtual time")
-            self.now = max(self.now, t)
-            for data in self.world.advance(self.now):
-                self._to_driver(data)
-            for _ in range(5):
-                if not self._flush():
-                    break
-            self.driver.take_events()
-
-    def connect(self) -> None:
-        self.driver.start(self.now)
-        self._run_until(lambda: self.driver.connected or self.driver.failure is not None, 30.0)
-        if not self.driver.connected:
-            raise ToolFailure(f"emulated robot: could not connect ({self.driver.failure})")
-        self._run_until(lambda: self.driver.state is not None, 2.0)
-
-    def _command(self, method: str, *args: Any, **kwargs: Any) -> None:
-        getattr(self.driver, method)(*args, now=self.now, **kwargs)
-        self._flush()
-
-    def set_limits(self, **limits: float) -> None:
-        self._command("set_limits", **limits)
-
-    def enable_motors(self) -> None:
-        self._command("enable_motors")
-
-    def set_velocity(self, v: float, w: float) -> None:
-        self._command("set_velocity", v, w)
-
-    def stop(self) -> None:
-        self._command("stop")
-
-    def disable_motors(self) -> None:
-        self._command("disable_motors")
-
-    def reset_odometry(self) -> None:
-        self.driver.reset_odometry((0.0, 0.0, 0.0), now=self.now)
-
-    def wait_state(self, timeout: float = 2.0) -> Any:
-        seen = self._seen
-        self._run_until(lambda: self.driver.state is not None and self.driver.state.seq > seen,
-                        timeout)
-        st = self.driver.state
-        self._seen = st.seq
-        return st
-
-    def wall_time(self) -> float:
-        return self.now
-
-    def close(self) -> None:
-        self.driver.close(self.now)
-        try:
-            self._run_until(lambda: self.driver.closed, 5.0)
-        except ToolFailure:
-            pass
-
-
-class RobotLink:
-    """A `p3dx.link.Robot` on the wall clock."""
-
-    def __init__(self, robot: Any) -> None:
-        self.robot = robot
-        self.name = robot.name
-        st = robot.state
-        self._seen = st.seq if st is not None else 0
-
-    @property
-    def params(self) -> Any:
-        return self.robot.params
-
-    @property
-    def limits(self) -> Any:
-        return self.robot.limits
-
-    def set_limits(self, **limits: float) -> None:
-        self.robot.set_limits(**limits)
-
-    def enable_motors(self) -> None:
-        self.robot.enable_motors()
-
-    def set_velocity(self, v: float, w: float) -> None:
-        self.robot.set_velocity(v, w)
-
-    def stop(self) -> None:
-        self.robot.stop()
-
-    def disable_motors(self) -> None:
-        self.robot.disable_motors()
-
-    def reset_odometry(self) -> None:
-        self.robot.reset_odometry((0.0, 0.0, 0.0))
-
-    def wait_state(self, timeout: float = 1.0) -> Any:
-        st = self.robot.wait_state(timeout, newer_than=self._seen)
-        self._seen = st.seq
-        return st
-
-    def wall_time(self) -> float:
-        return time.time()
-
-    def close(self) -> None:
-        self.robot.close()
-
-
-def log_state(log: Any, name: str, t: float, st: Any) -> None:
-    """A ``/<name>/state`` message with the fields `p3dx.link.Robot` writes (the ones a
-    calibration reads), and the pose."""
-    log.message(f"/{name}/state", t, {
-        "seq": st.seq, "x": st.x, "y": st.y, "yaw": st.yaw, "v": st.v, "w": st.w,
-        "left": st.left, "right": st.right, "battery_v": st.battery_v,
-        "motors_enabled": st.motors_enabled, "estop": st.estop,
-        "stall_left": st.stall_left, "stall_right": st.stall_right,
-    }, "p3dx.RobotState")
-    log.pose(name, t, st.x, st.y, st.yaw)
-
-
-# ---------------------------------------------------------------------------------------------
-# The excitation
-
-
-def prepare(link: Any) -> None:
-    """Open the firmware's ramps fully, switch the motors on, start odometry at (0, 0, 0)."""
-    link.set_limits(**link.limits.ramps_at_top())
-    link.enable_motors()
-    for _ in range(20):
-        st = link.wait_state()
-        if st.motors_enabled:
-            break
-    else:
-        raise ToolFailure("the motors did not come on (ENABLE 1 ignored; is the robot's motor "
-                        "switch or e-stop on?)")
-    link.reset_odometry()
-
-
-def finish(link: Any) -> None:
-    """Stop, switch the motors off and wait (a few SIPs) until the robot says they are off."""
-    link.stop()
-    link.disable_motors()
-    for _ in range(5):
-        try:
-            if not link.wait_state().motors_enabled:
-                return
-        except (TimeoutError, ToolFailure):
-            return
-
-
-def drive(link: Any, runner: Any) -> tuple[int, int]:
-    """Play the runner until it finishes; always stops the robot. Returns (first, last) SIP
-    sequence numbers of the excitation."""
-    from p3dx.calibration import SafetyError
-
-    st = link.wait_state()
-    first = st.seq
-    try:
-        while True:
-            if not st.motors_enabled or st.estop:
-                raise SafetyError("the motors went off during the excitation (e-stop or motor "
-                                  "switch?)")
-            cmd = runner.step(st.seq, st.x, st.y, st.yaw, st.v, st.w)
-            if cmd is None:
-                break
-            link.set_velocity(*cmd)
-            st = link.wait_state()
-    finally:
-        link.stop()
-    return first, st.seq
-
-
-def _progress(enabled: bool, link: Any, dt: float, plan_s: float,
-              on_marker: Callable[[Any], None]) -> Callable[[Any, int, int], None]:
-    state = {"first": None}
-
-    def show(marker: Any, index: int, count: int) -> None:
-        on_marker(marker)
-        if state["first"] is None:
-            state["first"] = marker.seq
-        if not enabled:
-            return
-        elapsed = (marker.seq - state["first"]) * dt
-        what = "done" if marker.kind == "end" else marker.name
-        print(f"  [{min(index + 1, count):2}/{count}] {elapsed:6.1f} s  {what}"
-              + (f"  (about {plan_s:.0f} s in all)" if index == 0 else ""), file=sys.stderr)
-
-    return show
-
-
-def run_excitation(link: Any, area_text: str, *, quick: bool, progress: bool,
-                   on_marker: Callable[[Any], None]) -> tuple[float, Any]:
-    """Plan for the link's robot and area, drive it, return (duration s, plan)."""
-    from p3dx.calibration import (
-        CalibrationError,
-        ExcitationRunner,
-        RampLimits,
-        SafetyError,
-        parse_space,
-        plan_excitation,
-    )
-
-    params = link.params
-    lim = link.limits
-    try:
-        area = parse_space(area_text, params)
-        ramps = RampLimits(lim.trans_accel_top_mps2, lim.trans_accel_top_mps2,
-                           lim.rot_accel_top_radps2, lim.rot_accel_top_radps2,
-                           lim.trans_accel_top_mps2, lim.rot_accel_top_radps2,
-                           lim.trans_vel_max_mps, lim.rot_vel_max_radps, lim.trans_vel_top_mps,
-                           lim.rot_vel_top_radps, params.watchdog_s)
-        dt = params.sip_cycle_s
-        plan = plan_excitation(area, theta=params.theta, a=params.a_m, dt=dt,
-                               v_max=lim.trans_vel_max_mps, w_max=lim.rot_vel_max_radps,
-                               half_axle=params.half_axle_m, limits=ramps, quick=quick)
-    except CalibrationError as exc:
-        raise ToolError(str(exc)) from None
-    # the runner's returns take a few seconds each
-    plan_s = plan.open_loop_s + 2.5 * (len(plan.segments) + 1)
-    if progress:
-        print(f"calibrate: {len(plan.segments)} segments, {plan.open_loop_s:.0f} s of excitation"
-              f" in {area.width_m:g}x{area.height_m:g} m (planned reach |x| {plan.extent[0]:.2f},"
-              f" |y| {plan.extent[1]:.2f} m of {area.abort_half[0]:.2f}, "
-              f"{area.abort_half[1]:.2f})", file=sys.stderr)
-    runner = ExcitationRunner(plan, v_max=0.95 * lim.trans_vel_max_mps,
-                              w_max=0.95 * lim.rot_vel_max_radps,
-                              on_marker=_progress(progress, link, dt, plan_s, on_marker))
-    prepare(link)
-    try:
-        first, last = drive(link, runner)
-    except SafetyError as exc:
-        raise ToolFailure(f"stopped: {exc}") from None
-    return (last - first) * dt, plan
 
 
 # ---------------------------------------------------------------------------------------------
@@ -425,6 +129,23 @@ def _marker_logger(log: Any, builder: Any, name: str, clock: Callable[[], float]
     return on_marker
 
 
+def _say(line: str) -> None:
+    print(line, file=sys.stderr)
+
+
+def _excite(robot: Any, args: argparse.Namespace, on_marker: Callable[[Any], None]
+            ) -> tuple[float, Any]:
+    from p3dx.calibration import CalibrationError, SafetyError
+
+    try:
+        return run_excitation(robot, args.space, quick=args.quick, on_marker=on_marker,
+                              report=None if args.quiet else _say)
+    except CalibrationError as exc:
+        raise ToolError(str(exc)) from None
+    except SafetyError as exc:
+        raise ToolFailure(f"stopped: {exc}") from None
+
+
 def run_emulated(args: argparse.Namespace) -> dict[str, Any]:
     from p3dx.calibration import RecordingBuilder
     from p3dx.emulator import Faults, WorldError
@@ -441,28 +162,24 @@ def run_emulated(args: argparse.Namespace) -> dict[str, Any]:
     name = args.name or "robot"
     builder = RecordingBuilder(name, source="emulated, lock-step")
     log = LogWriter(args.log) if args.log else None
-    link = LockstepLink(faults, args.seed, builder, log, name=name)
     try:
-        link.connect()
-        duration, plan = run_excitation(
-            link, args.space, quick=args.quick, progress=not args.quiet,
-            on_marker=_marker_logger(log, builder, name, link.wall_time))
-        finish(link)
-        link.close()
+        robot = emulated_robot(faults, args.seed, builder, log, name=name)
+        duration, plan = _excite(robot, args, _marker_logger(log, builder, name, robot.clock))
+        finish(robot)
+        robot.close()
     finally:
         if log is not None:
             log.close()
     nominal = np.asarray(builtin_params("p3dx-sh").theta)
     truth = nominal * np.broadcast_to(np.asarray(scale, dtype=float), (6,))
-    return {"recording": builder.build(), "params": link.params, "excitation_s": duration,
+    return {"recording": builder.build(), "params": robot.params, "excitation_s": duration,
             "truth": truth, "latency": _latency(args, 0.0), "log": args.log,
             "kind": "emulated, lock-step"}
 
 
 def run_robot(args: argparse.Namespace) -> dict[str, Any]:
     from p3dx.calibration import RecordingBuilder, recording_from_log
-    from p3dx.driver import ConnectError
-    from p3dx.link import Robot
+    from p3dx.driver import ConnectError, Robot
     from p3dx.log import LogWriter
 
     log_path = args.log or time.strftime("calibrate-%Y%m%d-%H%M%S.mcap")
@@ -476,16 +193,14 @@ def run_robot(args: argparse.Namespace) -> dict[str, Any]:
                                   timeout=args.timeout)
         except ConnectError as exc:
             raise ToolFailure(str(exc)) from None
-        link = RobotLink(robot)
-        on_marker = _marker_logger(log, RecordingBuilder(name), name, link.wall_time)
+        on_marker = _marker_logger(log, RecordingBuilder(name), name, time.time)
         try:
-            duration, _ = run_excitation(link, args.space, quick=args.quick,
-                                         progress=not args.quiet, on_marker=on_marker)
+            duration, _ = _excite(robot, args, on_marker)
         except KeyboardInterrupt:
             print(f"calibrate: interrupted; robot stopped, motors off; log so far: {log_path}",
                   file=sys.stderr)
             raise
-        finish(link)
+        finish(robot)
         params = robot.params
     finally:
         if robot is not None:
@@ -651,4 +366,4 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-__all__ = ["LockstepLink", "RobotLink", "add_arguments", "drive", "finish", "prepare", "run"]
+__all__ = ["add_arguments", "run"]

@@ -17,8 +17,8 @@ from typing import Any
 
 from p3dx.control.feasibility import Feasibility, RobotLimits, check_mission
 from p3dx.control.mission import Mission, MissionError, control_every
+from p3dx.driver.urls import UrlError, check_url
 from p3dx.tools.cli import ToolError, ToolFailure
-from p3dx.urls import UrlError, check_url
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -55,7 +55,7 @@ def robot_limits(mission: Mission, params: Any, given: list[str]) -> list[RobotL
         if name not in urls:
             out.append(RobotLimits.of(mission, base))
             continue
-        from p3dx.link import Robot
+        from p3dx.driver import Robot
 
         try:
             with Robot.connect(urls[name], params=params) as robot:

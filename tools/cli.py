@@ -84,8 +84,8 @@ def _outputs(args: argparse.Namespace) -> tuple[str, ...]:
 
 def _check_inputs(args: argparse.Namespace) -> None:
     """What can be refused before a command starts: its robot URL and its output paths."""
+    from p3dx.driver.urls import check_url
     from p3dx.paths import check_output
-    from p3dx.urls import check_url
 
     url = getattr(args, "url", None)
     if isinstance(url, str):

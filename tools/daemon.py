@@ -134,8 +134,7 @@ class Daemon(MissionWorker):
 
     def start(self) -> None:
         from p3dx import fleet as FL
-        from p3dx.driver import ConnectError
-        from p3dx.link import Robot
+        from p3dx.driver import ConnectError, Robot
 
         cfg = self.cfg
         if self._log_file:
@@ -160,7 +159,7 @@ class Daemon(MissionWorker):
         self.attach(robot, bus)
 
     def attach(self, robot: Any, bus: Any) -> None:
-        """Wire a connected robot (a `p3dx.link.Robot`) and a bus (a `p3dx.fleet.Bus`)."""
+        """Wire a connected robot (a `p3dx.driver.Robot`) and a bus (a `p3dx.fleet.Bus`)."""
         from p3dx import fleet as FL
 
         cfg = self.cfg
@@ -281,7 +280,7 @@ class Daemon(MissionWorker):
             self.event("error", "control step failed; robot stopped (see the daemon's log)")
 
     def _on_sip(self, st: Any) -> None:
-        from p3dx.fleet_run import offset_state
+        from p3dx.mission.runner import offset_state
 
         wall_offset = time.time() - time.monotonic()
         t_sip = st.t + wall_offset

@@ -132,7 +132,7 @@ class MissionWorker:
     def _install(self, role: Any, mission_id: str, data: Any, mission: Any, index: int,
                  robot: Any) -> None:
         """Make ``role`` the running mission (lock held: nothing else commands meanwhile)."""
-        from p3dx.fleet_run import axle_start
+        from p3dx.mission.runner import axle_start
 
         if self.cfg.pose is None:
             # No fleet frame of its own: the robot stands at its start in this mission.

@@ -74,7 +74,7 @@ def _build_world(args: argparse.Namespace) -> Any:
     from dataclasses import replace
 
     from p3dx.emulator import World, WorldError, default_robots, load_world
-    from p3dx.firmware import BAUDS
+    from p3dx.emulator.firmware import BAUDS
 
     try:
         if args.world:

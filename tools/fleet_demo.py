@@ -132,7 +132,7 @@ def serve(args: argparse.Namespace) -> int:
     from p3dx import fleet as FL
     from p3dx.control.mission import load_mission
     from p3dx.emulator import RobotSpec, Server, World, default_robots
-    from p3dx.fleet_run import axle_start
+    from p3dx.mission.runner import axle_start
     from p3dx.params import builtin_params
     from p3dx.paths import fixture
     from p3dx.tools.bench_fleet import free_ports

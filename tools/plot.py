@@ -3,7 +3,7 @@
 A ``p3dx run --log`` log holds one mission: ``LOG.png``. A daemon's log holds every mission
 its robot ran, each drawn on its own from its start (``LOG-<mission id>.png``); several
 robots' daemon logs draw each mission they share with all their robots together
-(``<mission id>.png`` beside the first log). ``--mission`` picks one (see `p3dx.mission_log`).
+(``<mission id>.png`` beside the first log). ``--mission`` picks one (see `p3dx.log.missions`).
 """
 
 from __future__ import annotations
@@ -46,7 +46,7 @@ def mission_plots(paths: list[str], which: str | None = None, *,
     """What each figure draws, in the order the missions started. A mission that ended
     before its first step has nothing to draw: left out (said in ``skipped``), or an error
     when it is the one asked for, or when no mission has anything."""
-    from p3dx.mission_log import MissionLogError, mission_plot, missions_in, pick
+    from p3dx.log.missions import MissionLogError, mission_plot, missions_in, pick
 
     try:
         missions = missions_in(paths)
@@ -71,7 +71,7 @@ def mission_plots(paths: list[str], which: str | None = None, *,
 def output_names(paths: list[str], plots: list, out: str | None) -> list[str]:
     """Where each figure goes (see the module doc); a mission id twice (restarted in one
     log) gets -2, -3 …"""
-    from p3dx.mission_log import file_part
+    from p3dx.log.missions import file_part
 
     first = Path(paths[0])
     names: list[str] = []

@@ -55,7 +55,7 @@ def _distro(value: str | None) -> str:
 
 def run(args: argparse.Namespace) -> int:
     require("cyclonedds", "ros2")
-    from p3dx.link import Robot
+    from p3dx.driver import Robot
     from p3dx.params import ParamsError
     from p3dx.ros2 import maps
     from p3dx.ros2.node import RobotNode, Ros2Context, domain_id
@@ -132,7 +132,7 @@ def mission_fleet(fleet: Any, mission: Any) -> tuple[Any, Any]:
     on ROS 2 (domain from ``ROS_DOMAIN_ID``, layout from ``ROS_DISTRO``), with the mission's
     reference and desired places. A lock-step run has no wall clock to serve on: refused."""
     require("cyclonedds", "ros2")
-    from p3dx.fleet_run import ThreadedFleet
+    from p3dx.mission.runner import ThreadedFleet
     from p3dx.ros2.mission import MissionBridge, Ros2Fleet
 
     if not isinstance(fleet, ThreadedFleet):

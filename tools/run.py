@@ -27,9 +27,9 @@ from typing import Any
 import numpy as np
 
 from p3dx.control.mission import Mission, MissionError, load_mission, mission_metrics
+from p3dx.driver.urls import UrlError, check_url
 from p3dx.paths import fixture, mission_file
 from p3dx.tools.cli import ToolError, ToolFailure
-from p3dx.urls import UrlError, check_url
 
 DEFAULT_MISSION = "sim-circle.yaml"
 
@@ -178,7 +178,7 @@ def confirm_real_robots(mission: Mission, urls: list[str], a_m: float, *, yes: b
     drives the formation into the wrong places (or into each other). With ``yes`` the table is
     shown and the run starts; without a terminal to ask on, the run is refused.
     """
-    from p3dx import fleet_run as R
+    from p3dx.mission import runner as R
 
     stdin = sys.stdin if stdin is None else stdin
     out = sys.stderr if out is None else out
@@ -206,49 +206,32 @@ class Declined(Exception):
 
 
 class MissionLog:
-    """What ``--log`` records beside the raw bytes: poses, commands, formation, errors.
+    """What ``--log`` records beside the robots' own records: the mission and its steps.
 
-    One clock per log, the one the driver's own records use: in lock-step the fleet's virtual
-    clock (0 when the run starts, the handshake before the mission's first step), in real
-    time the wall clock. The mission time (k * t0, from 0) is the field ``t_s`` of every
-    mission record. In real time each `p3dx.link.Robot` logs its poses, ``/tf`` and the
-    protocol commands it sends itself, so the mission adds only ``/mission/formation`` (with
-    the controller's ``uc``, ``wc``): nothing is logged twice, on two clocks, on one topic.
+    Every robot, threaded or lock-step, logs its bytes, commands, states and poses itself
+    (`p3dx.log.records`), so the mission adds only ``/mission/info`` and ``/mission/formation``
+    (with the controller's ``uc``, ``wc``). One clock per log, the one the robots' records
+    use: in lock-step the virtual clock (0 when the run starts, the handshake before the
+    mission's first step), in real time the wall clock. The mission time (k * t0, from 0) is
+    the field ``t_s`` of every mission record.
     """
 
     def __init__(self, path: str, *, wall_clock: bool = False) -> None:
         from p3dx.log import LogWriter
 
         self.writer = LogWriter(path)
-        self.wall_clock = wall_clock
         # Cycle times are monotonic in real time: the link's own wall offset, taken the same way
         self.offset = time.time() - time.monotonic() if wall_clock else 0.0
 
-    def raw(self, robot: str, direction: str, t: float, data: bytes) -> None:
-        self.writer.raw(robot, direction, t, data)
-
     def step(self, mission: Mission, names: list[str], k: int, cycle: Any, res: Any) -> None:
-        w = self.writer
+        from p3dx.log import records
+
         t = cycle.t + self.offset
-        t_s = k * mission.t0_s
-        actual = cycle.truth if cycle.truth is not None else cycle.measured
         if k == 0:  # what the log is of (`p3dx plot` titles its figure with the name)
-            w.message("/mission/info", t, {
-                "name": mission.name, "description": mission.description,
-                "source": str(mission.source), "duration_s": mission.duration_s,
-                "t0_s": mission.t0_s, "robots": names}, "p3dx.Mission")
-        if not self.wall_clock:  # lock-step: no link logs these for us
-            for i, name in enumerate(names):
-                st = cycle.states[i]
-                w.pose(name, t, st.x, st.y, st.yaw)
-                w.message(f"/{name}/command", t, {"t_s": t_s, "uc_mps": res.uc[i],
-                                                  "wc_radps": res.wc[i]}, "p3dx.Command")
-        w.message("/mission/formation", t, {
-            "k": k, "t_s": t_s, "names": names,
-            "xy": actual[:, :2], "psi": actual[:, 2], "measured": cycle.measured,
-            "xi_d": res.xi_d, "z": res.z, "zd": res.zd, "mode": res.mode,
-            "uc": res.uc, "wc": res.wc,
-        }, "p3dx.Formation")
+            records.write_mission_info(self.writer, t, mission, names)
+        actual = cycle.truth if cycle.truth is not None else cycle.measured
+        records.write_formation(self.writer, t, k=k, t_s=k * mission.t0_s, names=names,
+                                actual=actual, measured=cycle.measured, res=res)
 
     def close(self) -> None:
         self.writer.close()
@@ -264,12 +247,12 @@ def load_robot_params(args: argparse.Namespace) -> Any:
 
 
 def execute(mission: Mission, args: argparse.Namespace, progress: bool) -> tuple[Any, str]:
-    from p3dx import fleet_run as R
+    from p3dx.mission import runner as R
 
     params = load_robot_params(args)
     real_time = bool(args.robot or args.realtime or any(r.url for r in mission.robots))
     log = MissionLog(args.log, wall_clock=real_time) if args.log else None
-    on_raw = log.raw if log else None
+    writer = log.writer if log else None
     server = None
     thread = None
     tmp = None
@@ -287,7 +270,7 @@ def execute(mission: Mission, args: argparse.Namespace, progress: bool) -> tuple
             urls = parse_robot_urls(mission, args.robot)
             confirm_real_robots(mission, urls, (params or builtin_params("p3dx-sh")).a_m,
                                 yes=getattr(args, "yes", False))
-            fleet: Any = R.ThreadedFleet(mission, urls, log=log.writer if log else None,
+            fleet: Any = R.ThreadedFleet(mission, urls, log=writer,
                                          params=params, **driver_options)
             kind = "real robots"
         else:
@@ -307,16 +290,16 @@ def execute(mission: Mission, args: argparse.Namespace, progress: bool) -> tuple
                 thread.start()
                 urls = [ep.pty_link for ep in server.endpoints]
                 fleet = R.ThreadedFleet(mission, urls, world=world,
-                                        log=log.writer if log else None, params=params,
+                                        log=writer, params=params,
                                         **driver_options)
                 kind = f"emulated, real time over pseudo-terminals at {serial_kind(args)}"
             elif (getattr(args, "serial", False) or no_hostbaud
                   or getattr(args, "usb_latency_ms", None) is not None):
-                fleet = R.LockstepFleet(mission, params, faults=faults, on_raw=on_raw,
+                fleet = R.LockstepFleet(mission, params, faults=faults, log=writer,
                                         link="serial", **driver_options)
                 kind = f"emulated, lock-step over serial lines at {serial_kind(args)}"
             else:
-                fleet = R.LockstepFleet(mission, params, faults=faults, on_raw=on_raw)
+                fleet = R.LockstepFleet(mission, params, faults=faults, log=writer)
                 kind = "emulated, lock-step"
         if getattr(args, "ros2", False):
             from p3dx.tools.ros2 import mission_fleet

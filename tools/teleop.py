@@ -703,7 +703,7 @@ class _Session:
 
 
 def run(args: argparse.Namespace) -> int:
-    from p3dx.link import Robot
+    from p3dx.driver import Robot
     from p3dx.params import ParamsError
 
     speed = _positive("--speed", args.speed)

@@ -23,7 +23,7 @@ each: `plan` (area and excitation), `ramps` (the firmware's shaped setpoint and 
 * **Recording.** `Recording` is what the fit needs from a run: SIP states (arrival time,
   sequence number, odometry, velocities) and every command the client *sent*, decoded from the
   raw bytes with ``p3dx.protocol.Decoder("client")``. `RecordingBuilder` makes one from bytes
-  and states (lock-step runs); `recording_from_log` from an MCAP log of `p3dx.link.Robot`.
+  and states (lock-step runs); `recording_from_log` from an MCAP log of `p3dx.driver.Robot`.
 * **Fit.** `calibrate` reconstructs what actually drives the plant, the firmware's shaped
   setpoint: each VEL/RVEL (already quantised to 1 mm/s and 1 deg/s by the driver) sets a
   target, and the setpoint ramps toward it at the working acceleration or deceleration (the

@@ -170,9 +170,9 @@ def shaped_setpoints(commands: Sequence[tuple[float, P.Command]], limits: RampLi
     """The firmware's shaped setpoints ``(uc, wc)`` from the commands it received.
 
     ``commands``: (time written, command), time-ordered; each acts ``latency_s`` later.
-    Follows ARCOS as the emulated firmware does (``p3dx.firmware``): motion is ignored with the
-    motors off, ENABLE 0 and CLOSE drop the setpoints at once, E_STOP decelerates at the top
-    rate, no command for ``watchdog_s`` makes the targets zero until the next command.
+    Follows ARCOS as the emulated firmware does (``p3dx.emulator.firmware``): motion is ignored
+    with the motors off, ENABLE 0 and CLOSE drop the setpoints at once, E_STOP decelerates at
+    the top rate, no command for ``watchdog_s`` makes the targets zero until the next command.
     ``ramps=False``: setpoints jump to their targets (what a fit that ignores the shaping
     assumes; for comparison).
     """

@@ -19,7 +19,7 @@ from numpy.typing import NDArray
 
 from p3dx import protocol as P
 from p3dx.calibration.errors import CalibrationError
-from p3dx.odometry import Odometry
+from p3dx.driver.odometry import Odometry
 from p3dx.params import RobotParams, UnknownRobotError, builtin_params
 
 FloatArray = NDArray[np.float64]
@@ -158,7 +158,7 @@ _COMMAND_BY_NAME: dict[str, type[P.Command]] = {
 
 def recording_from_log(path: str | os.PathLike[str], robot: str | None = None, *,
                        params: RobotParams | None = None) -> Recording:
-    """Extract a `Recording` from any MCAP log the project writes: `p3dx.link.Robot`'s (a
+    """Extract a `Recording` from any MCAP log the project writes: `p3dx.driver.Robot`'s (a
     real-time `p3dx run`, `p3dx daemon`, `p3dx calibrate` on a robot), `p3dx calibrate
     --emulated`'s, or a lock-step `p3dx run --log`'s (raw bytes only).
 

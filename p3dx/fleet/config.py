@@ -11,11 +11,11 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from p3dx.driver.urls import UrlError, check_url
 from p3dx.errors import InputError
 from p3dx.fleet.messages import NAME_RE
 from p3dx.fleet.security import SecurityConfig, SecurityError, check_exposure, parse_security
 from p3dx.fleet.security import zenoh_security as _zenoh_security
-from p3dx.urls import UrlError, check_url
 
 # ---------------------------------------------------------------------------------------------
 # Configuration

@@ -112,7 +112,7 @@ class MissionBridge:
 
 
 class Ros2Fleet:
-    """A `p3dx.fleet_run.ThreadedFleet` whose robots, once connected, are on ROS 2 too."""
+    """A `p3dx.mission.runner.ThreadedFleet` whose robots, once connected, are on ROS 2 too."""
 
     def __init__(self, fleet: Any, bridge: MissionBridge) -> None:
         self._fleet = fleet

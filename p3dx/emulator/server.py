@@ -3,8 +3,9 @@
 `Server` serves every robot on a TCP port (8101, 8102, … like MobileSim) and/or a
 pseudo-terminal in raw mode behind a symlink, with one thread and a selector. Any serial client
 can open the pty; the emulator reads the line settings the client set on it, paces the bytes
-both ways at the baud in force (the world's serial links, `p3dx.pacing`) and garbles them while
-the two ends disagree, like a real UART at the wrong rate. TCP links are unpaced unless the
+both ways at the baud in force (the world's serial links, `p3dx.emulator.pacing`) and garbles
+them while the two ends disagree, like a real UART at the wrong rate.
+TCP links are unpaced unless the
 world was made with ``pace_tcp``.
 
 Disconnects: a TCP client that goes away without CLOSE leaves the firmware as it was, as when a
@@ -30,10 +31,10 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from p3dx.firmware import BAUDS
+from p3dx.emulator.firmware import BAUDS
 
 if TYPE_CHECKING:
-    from p3dx.emulator import World
+    from p3dx.emulator.world import World
 
 __all__ = ["DEFAULT_TCP_BASE", "Endpoint", "Server", "serve"]
 

@@ -53,7 +53,7 @@ class Faults:
     with an FTDI chip's latency timer of that period (16 ms is FTDI's default, 1 ms with the
     Linux ``low_latency`` flag; 0: no adapter). A number acts on both directions (pessimistic);
     a pair is ``[to_client_ms, to_robot_ms]`` (an FTDI chip times only what it receives from
-    the robot: ``[16, 0]``). Serial links only matter here; see `p3dx.pacing`.
+    the robot: ``[16, 0]``). Serial links only matter here; see `p3dx.emulator.pacing`.
     """
 
     drop_p: float = 0.0

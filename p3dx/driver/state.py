@@ -274,7 +274,7 @@ class DriverStats:
     baud_switch_failures: int = 0
     unknown_sonar: int = 0
     controller_resets: int = 0
-    #: SIPs dropped as physically impossible (false frames, `p3dx.sip_check`)
+    #: SIPs dropped as physically impossible (false frames, `p3dx.driver.sip_check`)
     implausible_sips: int = 0
 
 
@@ -283,3 +283,23 @@ Phase = Literal[
     "closing", "closed", "failed",
 ]
 
+
+def describe(ev: Event) -> str:
+    """One line saying what an event is, for logs and terminals."""
+    if isinstance(ev, Reconnected | Connected):
+        kind = "reconnected" if isinstance(ev, Reconnected) else "connected"
+        cfg = "" if ev.config is not None else ", no CONFIG reply"
+        return (f"{kind} to {ev.identity.name} ({ev.identity.robot_type} {ev.identity.subtype})"
+                f" at {ev.baud} baud{cfg}")
+    if isinstance(ev, Lost):
+        return f"link lost: {ev.reason}"
+    if isinstance(ev, CommandTimeout):
+        return (f"no velocity command for {ev.idle_s:.2f} s: commanded zero velocity "
+                f"(command timeout)")
+    if isinstance(ev, ConnectFailed):
+        return f"connect failed: {ev.reason}"
+    if isinstance(ev, SetBaud):
+        return f"link baud now {ev.baud}"
+    if isinstance(ev, Notice):
+        return ev.message
+    return type(ev).__name__

@@ -14,8 +14,8 @@ from typing import TYPE_CHECKING, Any
 from p3dx import protocol as P
 
 if TYPE_CHECKING:
-    from p3dx.driver_state import DriverStats, Limits, Phase
-    from p3dx.odometry import Odometry
+    from p3dx.driver.odometry import Odometry
+    from p3dx.driver.state import DriverStats, Limits, Phase
     from p3dx.params import RobotParams
 
 _DEG = math.pi / 180.0

@@ -1,7 +1,7 @@
 """The Pioneer 3-DX driver: a sans-I/O core (`DriverCore`) and the threaded shell (`Robot`).
 
 The core takes bytes and time and gives events and bytes to send; it never reads a clock, opens
-a port or sleeps, so the same object runs over a serial port (`p3dx.link.Robot`), in lock-step
+a port or sleeps, so the same object runs over a serial port (`p3dx.driver.Robot`), in lock-step
 with an emulated firmware, or under a test that feeds it hand-made bytes::
 
     core = DriverCore(link="tcp")
@@ -23,11 +23,10 @@ Units: SI at this boundary (m, s, rad); protocol units stay inside. Pose is the 
 integrated from the SIP counters as ARIA does (4.2) and relative to the first SIP, offset by
 ``initial_pose``.
 
-The core is split along its concepts: `p3dx.driver_state` (RobotState, Limits, events,
-counters), `p3dx.driver_handshake` (connecting), `p3dx.driver_commands` (the setpoint and client
-commands), `p3dx.odometry` (raw counters to pose); this module keeps the phases, the timers
-(keep-alive, command timeout, Lost), the packet dispatch and SIP → state, and re-exports every
-public name so that ``from p3dx.driver import …`` keeps working.
+The core is split along its concepts: `p3dx.driver.state` (RobotState, Limits, events,
+counters), `p3dx.driver.handshake` (connecting), `p3dx.driver.commands` (the setpoint and client
+commands), `p3dx.driver.odometry` (raw counters to pose); this module keeps the phases, the
+timers (keep-alive, command timeout, Lost), the packet dispatch and SIP → state.
 
 Baud changes (serial only) are the shell's job: after every `poll` it must first apply
 `DriverCore.baud` to the port (draining output before the change) and then write the bytes
@@ -37,21 +36,19 @@ Baud changes (serial only) are the shell's job: after every `poll` it must first
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
 from dataclasses import fields, replace
-from typing import TYPE_CHECKING, Any, Literal
+from typing import Any, Literal
 
 from p3dx import protocol as P
-from p3dx.driver_commands import Commands, _Rot, _Trans
-from p3dx.driver_handshake import MODEM_STRING, Handshake
-from p3dx.driver_state import (
+from p3dx.driver.commands import Commands, _Rot, _Trans
+from p3dx.driver.handshake import Handshake
+from p3dx.driver.odometry import Odometry
+from p3dx.driver.sip_check import implausible
+from p3dx.driver.state import (
     BAUD_CODES,
     STANDARD_BAUDS,
     Closed,
     CommandTimeout,
-    Connected,
-    ConnectError,
-    ConnectFailed,
     DriverStats,
     Event,
     Identity,
@@ -60,43 +57,13 @@ from p3dx.driver_state import (
     Notice,
     Packet,
     Phase,
-    Reconnected,
     RobotState,
-    SetBaud,
     SonarReading,
     State,
 )
-from p3dx.odometry import Odometry
 from p3dx.params import RobotParams
-from p3dx.sip_check import implausible
 
-if TYPE_CHECKING:
-    from p3dx.link import Robot
-
-__all__ = [
-    "BAUD_CODES",
-    "MODEM_STRING",
-    "STANDARD_BAUDS",
-    "CommandTimeout",
-    "ConnectError",
-    "ConnectFailed",
-    "Closed",
-    "Connected",
-    "DriverCore",
-    "DriverStats",
-    "Event",
-    "Identity",
-    "Limits",
-    "Lost",
-    "Notice",
-    "Packet",
-    "Reconnected",
-    "Robot",
-    "RobotState",
-    "SetBaud",
-    "SonarReading",
-    "State",
-]
+__all__ = ["DriverCore"]
 
 # A frame left half-way this long is given up (ARIA: 100 ms); SIPs come 100 ms apart, and
 # the bytes of one frame follow each other within a few ms even at 9600 baud.
@@ -603,7 +570,7 @@ class DriverCore(Handshake, Commands):
             self._events.append(State(now, state))
 
     def _plausible(self, sip: P.Sip, now: float, params: RobotParams) -> bool:
-        """False for a SIP the robot cannot have sent (see `p3dx.sip_check`): it is counted,
+        """False for a SIP the robot cannot have sent (see `p3dx.driver.sip_check`): it is counted,
         reported (a `Notice` at most once a second) and dropped: no state, no pose change, and
         it does not keep the link alive. Counters that jump for good (two SIPs in a row agree
         with each other) are taken as a new origin, the pose carrying on."""
@@ -640,13 +607,4 @@ class DriverCore(Handshake, Commands):
             self._events.append(Notice(now, f"implausible SIP ignored: {why} (a false frame; "
                                             f"{self.stats.implausible_sips} so far)"))
         return False
-
-
-def __getattr__(name: str) -> Callable[..., Any] | type:
-    # The threaded shell lives in p3dx.link (pyserial, threads); import it on first use.
-    if name == "Robot":
-        from p3dx.link import Robot
-
-        return Robot
-    raise AttributeError(f"module 'p3dx.driver' has no attribute {name!r}")
 

@@ -12,7 +12,8 @@ import math
 from typing import TYPE_CHECKING, Any
 
 from p3dx import protocol as P
-from p3dx.driver_state import (
+from p3dx.driver.odometry import heading_period
+from p3dx.driver.state import (
     BAUD_CODES,
     STANDARD_BAUDS,
     Connected,
@@ -23,12 +24,11 @@ from p3dx.driver_state import (
     Reconnected,
     SetBaud,
 )
-from p3dx.odometry import heading_period
 from p3dx.params import BUILTIN_SUBTYPES, RobotParams, UnknownRobotError, builtin_params
 
 if TYPE_CHECKING:
-    from p3dx.driver_state import DriverStats, Event, Phase
-    from p3dx.odometry import Odometry
+    from p3dx.driver.odometry import Odometry
+    from p3dx.driver.state import DriverStats, Event, Phase
 
 # ARIA's order for the "close at every baud" recovery (PROTOCOL.md 2.2).
 _SWEEP_BAUDS = (9600, 38400, 115200, 19200, 57600)

@@ -17,7 +17,7 @@ size limit ``chunk_size`` only matters for bursts larger than it. ``read`` then 
 file (no footer, maybe half a chunk at the end) up to its last complete chunk.
 
 Times: ``t`` arguments are seconds (float), stored as integer nanoseconds in both ``log_time``
-and ``publish_time``. One clock per log: the wall clock in real time (`p3dx.link.Robot` converts
+and ``publish_time``. One clock per log: the wall clock in real time (`p3dx.driver.Robot` converts
 its monotonic times with one offset taken at its start), the run's virtual clock from 0 in
 lock-step; a record that needs another time (the mission time) carries it as a field (``t_s``).
 """

@@ -69,7 +69,7 @@ class MissionSegment:
 
 def read_segments(path: str | os.PathLike[str]) -> list[MissionSegment]:
     """The missions of one log in the order they started (see the module doc)."""
-    from p3dx.log import LogFormatError, read
+    from p3dx.log.mcap_log import LogFormatError, read
 
     path = str(path)
     segments: list[MissionSegment] = []

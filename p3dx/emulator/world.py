@@ -1,15 +1,15 @@
 """Emulated Pioneer 3-DX robots: a world of firmware cores, served lock-step or on real ports.
 
-Two ways to run the same cores (`p3dx.firmware.Firmware`), with the same bytes:
+Two ways to run the same cores (`p3dx.emulator.firmware.Firmware`), with the same bytes:
 
 * Lock-step, virtual clock: ``World.feed(i, data, now)`` gives robot ``i`` the client's bytes and
   returns what comes back at once; ``World.advance(now)`` returns, per robot, what is due by
   ``now`` (SIPs, delayed bytes); ``World.next_deadline()`` says when to call it next. No threads,
   no sockets: a mission runner drives driver cores and this world directly.
-* Real time, wall clock: `p3dx.server.Server` serves the same world on TCP ports and
-  pseudo-terminals (re-exported here).
+* Real time, wall clock: `p3dx.emulator.server.Server` serves the same world on TCP ports
+  and pseudo-terminals.
 
-Links (`p3dx.pacing.Pipe`, one per direction). A serial link runs at the baud in force: the
+Links (`p3dx.emulator.pacing.Pipe`, one per direction). A serial link runs at the baud in force: the
 firmware sends at its HOST baud, the client at the rate it set (a pty's line settings, or what
 a lock-step caller says with `World.set_client_baud`), ten bits a byte, so a SIP's bytes leave
 over their wire time and a command acts when its last byte has arrived, in lock-step (virtual
@@ -17,7 +17,7 @@ time) as in real time. Bytes that arrive at a UART running at another rate than 
 come out garbled, so baud hunting and HOSTBAUD are exercised for real. TCP links are not paced
 (MobileSim's behaviour) unless ``pace_tcp`` gives a baud.
 
-Faults (`p3dx.faults.Faults`, per robot) act in both directions in both modes: dropped bytes,
+Faults (`p3dx.emulator.Faults`, per robot) act in both directions in both modes: dropped bytes,
 flipped bits, latency, a severed link, a USB adapter's latency timer; and in the robot: a SIP
 pause, wheel slip, eq. (1)'s delta, odometry and velocity noise, a scaled theta.
 """
@@ -34,24 +34,20 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from p3dx.faults import Faults, WorldError, _number, _numbers
-from p3dx.firmware import BAUDS, Firmware, Wall
-from p3dx.pacing import Pipe, wire_time
+from p3dx.emulator.faults import Faults, WorldError, _number, _numbers
+from p3dx.emulator.firmware import BAUDS, Firmware, Wall
+from p3dx.emulator.pacing import Pipe, wire_time
 from p3dx.params import ParamsError, RobotParams, UnknownRobotError, builtin_params, load_params
 
 __all__ = [
-    "DEFAULT_TCP_BASE",
-    "Endpoint",
     "Faults",
     "LoopTime",
     "Pipe",
     "RobotSpec",
-    "Server",
     "World",
     "WorldError",
     "WorldSpec",
     "load_world",
-    "serve",
 ]
 
 
@@ -532,5 +528,3 @@ class World:
         """(client → robot, robot → client) pipes of robot ``i`` (None: ideal fast path)."""
         return self._up[i], self._down[i]
 
-
-from p3dx.server import DEFAULT_TCP_BASE, Endpoint, Server, serve  # noqa: E402  (uses World)

@@ -42,24 +42,23 @@ from typing import Any
 import serial
 
 from p3dx import protocol as P
-from p3dx.driver import (
+from p3dx.driver.core import DriverCore
+from p3dx.driver.state import (
     CommandTimeout,
     Connected,
     ConnectError,
     ConnectFailed,
-    DriverCore,
     Event,
     Identity,
     Limits,
     Lost,
-    Notice,
-    Reconnected,
     RobotState,
-    SetBaud,
     State,
+    describe,
 )
+from p3dx.driver.urls import UrlError, check_url
+from p3dx.log import records
 from p3dx.params import RobotParams, load_params
-from p3dx.urls import UrlError, check_url
 
 __all__ = ["Robot", "UrlError", "check_url", "open_port", "set_low_latency"]
 
@@ -285,7 +284,7 @@ class Robot:
         if log_arg is None:
             return None, False
         if isinstance(log_arg, (str, Path)):
-            from p3dx.log import LogWriter
+            from p3dx.log.mcap_log import LogWriter
 
             return LogWriter(log_arg), True
         return log_arg, False
@@ -363,6 +362,10 @@ class Robot:
     @property
     def baud(self) -> int:
         return self.core.baud
+
+    def clock(self) -> float:
+        """The time base of ``state.t`` and of events: `time.monotonic`."""
+        return time.monotonic()
 
     def counters(self) -> dict[str, int]:
         with self._lock:
@@ -503,9 +506,7 @@ class Robot:
         try:
             lw.raw(self.name, "tx", t, data)
             for cmd in self._tx_decoder.feed(data):
-                lw.message(f"/{self.name}/command", t,
-                           {"name": P.packet_name(cmd), "fields": P.packet_fields(cmd)},
-                           "p3dx.Command")
+                records.write_command(lw, self.name, t, cmd)
         except Exception:  # noqa: BLE001 - a failing log must not stop the robot
             log.exception("%s: log write failed", self.name)
 
@@ -718,21 +719,12 @@ class Robot:
         t = st.t + self._wall_offset
         lw = self._log
         try:
-            lw.message(f"/{self.name}/sip", t, P.packet_fields(st.sip), "p3dx.Sip")
-            lw.message(f"/{self.name}/state", t, {
-                "seq": st.seq, "x": st.x, "y": st.y, "yaw": st.yaw, "v": st.v, "w": st.w,
-                "left": st.left, "right": st.right, "battery_v": st.battery_v,
-                "motors_enabled": st.motors_enabled, "estop": st.estop,
-                "stall_left": st.stall_left, "stall_right": st.stall_right,
-                "front_bumpers": st.front_bumpers, "rear_bumpers": st.rear_bumpers,
-                "sonar": [[r.number, r.range_m] for r in st.sonar],
-            }, "p3dx.RobotState")
-            lw.pose(self.name, t, st.x, st.y, st.yaw)
+            records.write_state(lw, self.name, t, st)
         except Exception:  # noqa: BLE001
             log.exception("%s: log write failed", self.name)
 
     def _log_event(self, ev: Event) -> None:
-        text = _describe(ev)
+        text = describe(ev)
         # ConnectFailed is not a warning here: `connect` raises it as ConnectError, and the
         # program says it once (a bare logging setup would print it a second time).
         level = logging.WARNING if isinstance(ev, Lost | CommandTimeout) else logging.INFO
@@ -740,8 +732,8 @@ class Robot:
         if self._log is None:
             return
         try:
-            self._log.message(f"/{self.name}/event", ev.t + self._wall_offset,
-                              {"type": type(ev).__name__, "text": text}, "p3dx.Event")
+            records.write_event(self._log, self.name, ev.t + self._wall_offset,
+                                type(ev).__name__, text)
         except Exception:  # noqa: BLE001
             log.exception("%s: log write failed", self.name)
 
@@ -825,22 +817,3 @@ class Robot:
         who = f" {ident.name} ({ident.subtype})" if ident else ""
         return f"<Robot {self.url}{who} {self.core.phase}>"
 
-
-def _describe(ev: Event) -> str:
-    if isinstance(ev, Reconnected | Connected):
-        kind = "reconnected" if isinstance(ev, Reconnected) else "connected"
-        cfg = "" if ev.config is not None else ", no CONFIG reply"
-        return (f"{kind} to {ev.identity.name} ({ev.identity.robot_type} {ev.identity.subtype})"
-                f" at {ev.baud} baud{cfg}")
-    if isinstance(ev, Lost):
-        return f"link lost: {ev.reason}"
-    if isinstance(ev, CommandTimeout):
-        return (f"no velocity command for {ev.idle_s:.2f} s: commanded zero velocity "
-                f"(command timeout)")
-    if isinstance(ev, ConnectFailed):
-        return f"connect failed: {ev.reason}"
-    if isinstance(ev, SetBaud):
-        return f"link baud now {ev.baud}"
-    if isinstance(ev, Notice):
-        return ev.message
-    return type(ev).__name__

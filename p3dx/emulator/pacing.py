@@ -3,7 +3,7 @@
 A `Pipe` takes the bytes one end wrote at ``now`` and says when each part reaches the other end.
 What can happen to them on the way, in order:
 
-* **Faults** (`p3dx.faults.Faults`): a severed link loses them, bytes are dropped or get a
+* **Faults** (`p3dx.emulator.Faults`): a severed link loses them, bytes are dropped or get a
   flipped bit.
 * **The wire** (``pace`` given to `Pipe.send`): a UART sends 8N1, ten bits a byte (start, eight
   data, stop), one byte after the other, so byte ``k`` of a write that starts at ``t`` has
@@ -33,7 +33,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from p3dx.faults import Faults
+from p3dx.emulator.faults import Faults
 
 __all__ = [
     "BITS_PER_BYTE",

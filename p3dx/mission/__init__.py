@@ -1,0 +1,1 @@
+"""Running formation missions on robots: the control cycle over the driver (`runner`)."""
