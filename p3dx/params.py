@@ -39,7 +39,7 @@ from typing import Any
 
 import yaml
 
-from p3dx.errors import InputError
+from p3dx.errors import InputError, P3dxError
 from p3dx.paths import fixture
 from p3dx.safe_yaml import MAX_FILE_BYTES, YamlLimitError, quote
 from p3dx.safe_yaml import Loader as SafeYamlLoader
@@ -116,7 +116,7 @@ class ParamsError(InputError):
         )
 
 
-class UnknownRobotError(LookupError):
+class UnknownRobotError(P3dxError, LookupError):
     """No built-in parameters for that subtype."""
 
 

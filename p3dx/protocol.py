@@ -18,6 +18,8 @@ import struct
 from dataclasses import dataclass, field, fields
 from typing import Any, ClassVar, Literal, NamedTuple
 
+from p3dx.errors import ProtocolError
+
 HEADER = b"\xfa\xfb"
 MIN_COUNT = 3  # ID + two checksum bytes
 MAX_COUNT = 255
@@ -29,8 +31,6 @@ ARG_NINT = 0x1B
 ARG_STR = 0x2B
 
 
-class ProtocolError(ValueError):
-    """A frame or argument that does not follow the protocol."""
 
 
 # ---------------------------------------------------------------------------------------------

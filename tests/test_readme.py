@@ -1,7 +1,9 @@
-"""The README as a tested contract: every command of its ```sh and ```python blocks runs.
+"""The README and the docs pages as a tested contract: every command of their ```sh and
+```python blocks runs.
 
-Blocks are run in README order, each command in a shell (bash, ``set -o pipefail``) in one
-scratch directory shared by all blocks (so a later block may use a file an earlier one wrote),
+Pages are the README, then every ``docs/*.md`` in name order; blocks are run in page order,
+each command in a shell (bash, ``set -o pipefail``) in one scratch directory shared by all
+blocks (so a later block may use a file an earlier one wrote),
 with ``fixtures`` linked into it (commands are written for the top of a clone) and this
 interpreter's ``bin`` first on PATH (``p3dx`` and ``python`` are the installed ones). Indented
 blocks are synopses and ```text / ```yaml blocks are not run. Each command is run verbatim
@@ -65,12 +67,14 @@ PORT_RANGE = (24000, 24999)
 @dataclass
 class Block:
     lang: str
-    line: int  # README line of the block's first line of code
-    code: list[tuple[int, str]]  # (README line, text)
+    line: int  # page line of the block's first line of code
+    code: list[tuple[int, str]]  # (page line, text)
+    page: str = "README.md"  # the page, relative to the top of the clone
 
     @property
     def id(self) -> str:
-        return f"{self.lang}-line{self.line}"
+        prefix = "" if self.page == "README.md" else Path(self.page).stem + "-"
+        return f"{prefix}{self.lang}-line{self.line}"
 
     def commands(self) -> list[tuple[int, str]]:
         """Shell commands: continuation lines joined, comments and blank lines dropped."""
@@ -106,7 +110,7 @@ def _strip_comment(line: str) -> str:
     return line
 
 
-def readme_blocks(text: str) -> list[Block]:
+def readme_blocks(text: str, page: str = "README.md") -> list[Block]:
     """The fenced blocks the contract covers: ```sh (also bash, shell) and ```python."""
     blocks = []
     lines = text.splitlines()
@@ -122,12 +126,17 @@ def readme_blocks(text: str) -> list[Block]:
             j += 1
         if lang in ("sh", "bash", "shell", "console", "python", "py"):
             kind = "python" if lang in ("python", "py") else "sh"
-            blocks.append(Block(kind, start + 1, [(k + 1, lines[k]) for k in range(start, j)]))
+            blocks.append(Block(kind, start + 1, [(k + 1, lines[k]) for k in range(start, j)],
+                                page))
         i = j + 1
     return blocks
 
 
-BLOCKS = readme_blocks(README.read_text(encoding="utf-8"))
+#: the pages whose commands are a contract: the README, then the docs pages
+PAGES = [README, *sorted((ROOT / "docs").glob("*.md"))]
+BLOCKS = [b for page in PAGES
+          for b in readme_blocks(page.read_text(encoding="utf-8"),
+                                 str(page.relative_to(ROOT)))]
 
 
 # ---------------------------------------------------------------------------------------------
@@ -228,11 +237,12 @@ class BlockRun:
     services: list[Service] = field(default_factory=list)
     base: int | None = None  # base port of the block's emulator
     robots: int = 0  # robots that emulator serves
+    page: str = "README.md"  # where the block is, for messages
 
     def fail(self, line: int, command: str, ran: str, why: str, output: str = "") -> None:
         tail = "\n".join(output.strip().splitlines()[-25:])
-        pytest.fail(f"README.md line {line}: {command!r}\n  ran as: {ran!r}\n  {why}\n{tail}",
-                    pytrace=False)
+        pytest.fail(f"{self.page} line {line}: {command!r}\n  ran as: {ran!r}\n  {why}\n"
+                    f"{tail}", pytrace=False)
 
     # -- services --------------------------------------------------------------------------
 
@@ -425,10 +435,10 @@ def scratch(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 @contextlib.contextmanager
-def block_run(cwd: Path) -> Iterator[BlockRun]:
+def block_run(cwd: Path, page: str = "README.md") -> Iterator[BlockRun]:
     env = dict(os.environ, PATH=BIN + os.pathsep + os.environ.get("PATH", ""),
                PYTHONUNBUFFERED="1")
-    run = BlockRun(cwd, env)
+    run = BlockRun(cwd, env, page=page)
     try:
         yield run
         for svc in run.services:
@@ -453,7 +463,7 @@ def test_the_readme_has_runnable_examples() -> None:
 
 @pytest.mark.parametrize("block", BLOCKS, ids=[b.id for b in BLOCKS])
 def test_readme_block_runs(block: Block, scratch: Path) -> None:
-    with block_run(scratch) as run:
+    with block_run(scratch, block.page) as run:
         if block.lang == "python":
             run.run_python(block.line, "\n".join(text for _, text in block.code))
         else:

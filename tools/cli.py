@@ -13,7 +13,7 @@ import importlib
 import sys
 
 from p3dx import __version__
-from p3dx.errors import EXIT_FAILURE, EXIT_INPUT, InputError
+from p3dx.errors import EXIT_INTERRUPTED, Failure, InputError, P3dxError
 
 #: output-path options of each command: checked before the command starts (a run on real
 #: robots must not fail at its end because it cannot write its plot)
@@ -42,12 +42,12 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
 }
 
 
-class ToolError(Exception):
+class ToolError(InputError):
     """Bad input or usage (an option, a file, a URL), shown as one line without a traceback:
     exit status 2 (p3dx.errors)."""
 
 
-class ToolFailure(Exception):
+class ToolFailure(Failure):
     """A failure while running (a robot that does not connect or answer, a fleet with no
     mission, a benchmark's peer that did not start), shown as one line: exit status 1."""
 
@@ -106,18 +106,15 @@ def main(argv: list[str] | None = None) -> int:
         _check_inputs(args)
         return int(args._run(args) or 0)
     except KeyboardInterrupt:
-        return 130
+        return EXIT_INTERRUPTED
     except BrokenPipeError:
         return 0
-    except (ToolError, InputError) as exc:
-        # Bad input (a file, an option, a URL): the user's to fix (p3dx.errors).
+    except P3dxError as exc:
+        # What the library raises on purpose says what is wrong in one line, and its kind
+        # the exit status (p3dx.errors): 2 the user's input, 1 a failure while running.
+        # Anything else is a bug: its traceback shows.
         print(f"p3dx {args.command}: {exc}", file=sys.stderr)
-        return EXIT_INPUT
-    except (ToolFailure, OSError, ValueError) as exc:
-        # A failure while running (a port that fails, a robot that does not answer): one
-        # line, no traceback.
-        print(f"p3dx {args.command}: {exc}", file=sys.stderr)
-        return EXIT_FAILURE
+        return exc.exit_status
 
 
 if __name__ == "__main__":

@@ -28,6 +28,7 @@ import numpy as np
 
 from p3dx.control.mission import Mission, MissionError, load_mission, mission_metrics
 from p3dx.driver.urls import UrlError, check_url
+from p3dx.errors import Failure
 from p3dx.paths import fixture, mission_file
 from p3dx.tools.cli import ToolError, ToolFailure
 
@@ -201,7 +202,7 @@ def confirm_real_robots(mission: Mission, urls: list[str], a_m: float, *, yes: b
         raise Declined("not started (no 'y'); the robots did not move")
 
 
-class Declined(Exception):
+class Declined(Failure):
     """The operator did not confirm the start: nothing moved (exit 1, not a usage error)."""
 
 

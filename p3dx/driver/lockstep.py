@@ -33,7 +33,6 @@ from p3dx.driver.state import (
     State,
     describe,
 )
-from p3dx.log import records
 from p3dx.params import RobotParams
 
 __all__ = ["LockstepRobot", "LockstepStall", "LockstepWorld", "RawSink", "connect_sim"]
@@ -198,7 +197,7 @@ class LockstepRobot:
             self.log.raw(self.name, "tx", now, out)
             assert self._tx_decoder is not None
             for cmd in self._tx_decoder.feed(out):
-                records.write_command(self.log, self.name, now, cmd)
+                _records().write_command(self.log, self.name, now, cmd)
         reply = self.lockstep.world.feed(self.index, out, now)
         if reply:
             self._receive(reply)
@@ -208,9 +207,9 @@ class LockstepRobot:
         for ev in events:
             if isinstance(ev, State):
                 if self.log is not None:
-                    records.write_state(self.log, self.name, ev.t, ev.state)
+                    _records().write_state(self.log, self.name, ev.t, ev.state)
             elif self.log is not None:
-                records.write_event(self.log, self.name, ev.t, type(ev).__name__,
+                _records().write_event(self.log, self.name, ev.t, type(ev).__name__,
                                      describe(ev))
             for listener in list(self._listeners):
                 if listener.states_only and not isinstance(ev, State):
@@ -398,3 +397,10 @@ def connect_sim(url: str = "sim://", *, params: RobotParams | None = None, log: 
     robot._owns_world = True
     world.connect([robot])
     return robot
+
+
+def _records() -> Any:
+    # The log's record shapes pull in the MCAP library: only a robot that logs needs them.
+    from p3dx.log import records
+
+    return records

@@ -57,7 +57,6 @@ from p3dx.driver.state import (
     describe,
 )
 from p3dx.driver.urls import UrlError, check_url
-from p3dx.log import records
 from p3dx.params import RobotParams, load_params
 
 __all__ = ["Robot", "UrlError", "check_url", "open_port", "set_low_latency"]
@@ -506,7 +505,7 @@ class Robot:
         try:
             lw.raw(self.name, "tx", t, data)
             for cmd in self._tx_decoder.feed(data):
-                records.write_command(lw, self.name, t, cmd)
+                _records().write_command(lw, self.name, t, cmd)
         except Exception:  # noqa: BLE001 - a failing log must not stop the robot
             log.exception("%s: log write failed", self.name)
 
@@ -719,7 +718,7 @@ class Robot:
         t = st.t + self._wall_offset
         lw = self._log
         try:
-            records.write_state(lw, self.name, t, st)
+            _records().write_state(lw, self.name, t, st)
         except Exception:  # noqa: BLE001
             log.exception("%s: log write failed", self.name)
 
@@ -732,7 +731,7 @@ class Robot:
         if self._log is None:
             return
         try:
-            records.write_event(self._log, self.name, ev.t + self._wall_offset,
+            _records().write_event(self._log, self.name, ev.t + self._wall_offset,
                                 type(ev).__name__, text)
         except Exception:  # noqa: BLE001
             log.exception("%s: log write failed", self.name)
@@ -817,3 +816,10 @@ class Robot:
         who = f" {ident.name} ({ident.subtype})" if ident else ""
         return f"<Robot {self.url}{who} {self.core.phase}>"
 
+
+
+def _records() -> Any:
+    # The log's record shapes pull in the MCAP library: only a robot that logs needs them.
+    from p3dx.log import records
+
+    return records

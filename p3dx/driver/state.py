@@ -11,6 +11,7 @@ from dataclasses import dataclass, field
 from typing import Any, Literal, NamedTuple
 
 from p3dx import protocol as P
+from p3dx.errors import RobotConnectionError
 from p3dx.params import RobotParams
 
 _DEG = math.pi / 180.0
@@ -20,7 +21,7 @@ BAUD_CODES: dict[int, int] = {9600: 0, 19200: 1, 38400: 2, 57600: 3, 115200: 4}
 STANDARD_BAUDS: tuple[int, ...] = tuple(BAUD_CODES)
 
 
-class ConnectError(ConnectionError):
+class ConnectError(RobotConnectionError):
     """The robot could not be connected; the message says why (no reply, port busy, …)."""
 
 

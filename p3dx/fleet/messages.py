@@ -14,6 +14,8 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
+from p3dx.errors import ProtocolError
+
 #: protocol version of every message; a receiver rejects any other (2: e-stops carry an id,
 #: states the latest e-stop their robot knows and their daemon's instance, starts the e-stop
 #: they clear: safety messages that do not depend on the clocks agreeing)
@@ -75,7 +77,7 @@ def robot_of_key(key: str) -> str | None:
 # Messages
 
 
-class MessageError(ValueError):
+class MessageError(ProtocolError):
     """A message rejected; ``reason`` is the counter it goes to."""
 
     def __init__(self, reason: str, text: str) -> None:

@@ -35,6 +35,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from p3dx.errors import InputError
 from p3dx.fleet.messages import NAME_RE, EStopMsg, FormationMsg, MessageError, StartMsg, StopMsg
 
 #: the Zenoh message kinds of the ACL rules (names from Zenoh's access_control schema):
@@ -73,7 +74,7 @@ class SecurityConfig:
         return self.identity in self.operators
 
 
-class SecurityError(ValueError):
+class SecurityError(InputError):
     """A security section, certificate or key that is not what it must be; names the file
     and field."""
 

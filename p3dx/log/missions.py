@@ -25,9 +25,10 @@ from typing import Any
 import numpy as np
 
 from p3dx.control.mission import RunRecord
+from p3dx.errors import InputError
 
 
-class MissionLogError(ValueError):
+class MissionLogError(InputError):
     """A log that does not hold what was asked of it (message names the file)."""
 
 

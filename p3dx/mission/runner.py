@@ -32,12 +32,13 @@ from p3dx.control.model import axle_pose
 from p3dx.driver import ConnectError, RobotState
 from p3dx.driver.lockstep import LockstepStall, LockstepWorld, RawSink
 from p3dx.emulator import Faults, RobotSpec, World
+from p3dx.errors import MissionFailure
 from p3dx.params import RobotParams, builtin_params
 
 FloatArray = np.ndarray
 
 
-class FleetError(RuntimeError):
+class FleetError(MissionFailure):
     """The fleet could not be brought up or lost a robot during the mission."""
 
 
