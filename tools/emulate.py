@@ -18,11 +18,11 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import signal
 import sys
 import threading
 from typing import Any
 
+from p3dx.signals import on_signals
 from p3dx.tools.cli import ToolError
 
 
@@ -175,23 +175,15 @@ def run(args: argparse.Namespace) -> int:
         server = Server(world, tcp_base=tcp, pty_prefix=args.pty, host=args.host)
     except OSError as exc:
         raise ToolError(str(exc)) from None
-    previous = {}
-
-    def on_signal(signum: int, frame: Any) -> None:
-        server.stop()
-
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        previous[sig] = signal.signal(sig, on_signal)
     try:
-        for ep in server.endpoints:
-            print(ep.describe())
-        print("ready", flush=True)
-        with SessionWatcher(world):
-            server.serve_forever()
+        with on_signals(lambda signum: server.stop()):
+            for ep in server.endpoints:
+                print(ep.describe())
+            print("ready", flush=True)
+            with SessionWatcher(world):
+                server.serve_forever()
     finally:
         server.close()
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
     if getattr(args, "loop_stats", None):
         write_loop_stats(world, args.loop_stats)
     print("stopped", file=sys.stderr)

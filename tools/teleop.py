@@ -31,7 +31,6 @@ import logging
 import math
 import os
 import select
-import signal
 import sys
 import termios
 import time
@@ -41,6 +40,7 @@ from contextlib import contextmanager
 from dataclasses import dataclass
 from typing import Any, TextIO
 
+from p3dx.signals import Unwind
 from p3dx.tools.cli import ToolError
 
 __all__ = [
@@ -500,40 +500,6 @@ def _raw_terminal(fd: int) -> Iterator[None]:
             pass  # the terminal is gone
 
 
-class _Terminated(SystemExit):
-    """SIGTERM or SIGHUP: unwind (robot closed, terminal restored), exit 128 + signal."""
-
-
-class _Signals:
-    """SIGTERM and SIGHUP unwind the session like a quit key (exit status 128 + signal).
-
-    While ``armed`` a signal raises `_Terminated` in the main thread; once the cleanup has
-    begun it is only recorded (``received``), so that it cannot cut the stop and CLOSE short.
-    """
-
-    SIGNUMS = (signal.SIGTERM, signal.SIGHUP)
-
-    def __init__(self) -> None:
-        self.armed = True
-        self.received: int | None = None
-        self._saved: dict[int, Any] = {}
-
-    def _handler(self, signum: int, frame: Any) -> None:
-        if self.received is None:
-            self.received = signum
-        if self.armed:
-            self.armed = False
-            raise _Terminated(128 + signum)
-
-    def __enter__(self) -> _Signals:
-        self._saved = {s: signal.signal(s, self._handler) for s in self.SIGNUMS}
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        for s, h in self._saved.items():
-            signal.signal(s, h)
-
-
 class _Notices(logging.Handler):
     """The driver's log notices (``p3dx.*`` loggers: link lost, command timeout …) while the
     status block is on screen: kept for its message line. Written to the terminal they would
@@ -716,7 +682,7 @@ def run(args: argparse.Namespace) -> int:
                         "(run it in a terminal, not from a pipe or a service)")
     fd = stdin.fileno()
     screen = _Screen(sys.stdout)
-    with _Signals() as signals:
+    with Unwind() as signals:
         screen.write(f"p3dx teleop: connecting to {args.url} ...\n")
         try:
             robot = Robot.connect(args.url, params=args.params, name="teleop",

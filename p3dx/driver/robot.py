@@ -30,7 +30,6 @@ import os
 import queue
 import re
 import select
-import signal
 import threading
 import time
 import weakref
@@ -58,6 +57,7 @@ from p3dx.driver.state import (
 )
 from p3dx.driver.urls import UrlError, check_url
 from p3dx.params import RobotParams, load_params
+from p3dx.signals import install_unwind
 
 __all__ = ["Robot", "UrlError", "check_url", "open_port", "set_low_latency"]
 
@@ -140,12 +140,6 @@ class _Listener:
 
 
 _OPEN_ROBOTS: weakref.WeakSet[Robot] = weakref.WeakSet()
-_SIGNALS_INSTALLED = False
-# Signals that end a program by default and leave the robot to the firmware's 2 s watchdog
-# unless the main thread unwinds (SIGHUP: the terminal of a foreground program was closed).
-_UNWIND_SIGNALS = (signal.SIGTERM, signal.SIGHUP)
-
-
 def _close_all_at_exit() -> None:
     for robot in list(_OPEN_ROBOTS):
         try:
@@ -155,28 +149,6 @@ def _close_all_at_exit() -> None:
 
 
 atexit.register(_close_all_at_exit)
-
-
-def _unwind(signum: int, frame: Any) -> None:
-    # Unwind the main thread like SIGINT does, so that `with` blocks and atexit close robots.
-    # Only once: a second signal during the unwinding must not cut the stop and CLOSE short.
-    for sig in _UNWIND_SIGNALS:
-        if signal.getsignal(sig) is _unwind:
-            signal.signal(sig, signal.SIG_IGN)
-    raise SystemExit(128 + signum)
-
-
-def _install_signals() -> None:
-    global _SIGNALS_INSTALLED
-    if _SIGNALS_INSTALLED or threading.current_thread() is not threading.main_thread():
-        return
-    _SIGNALS_INSTALLED = True
-    for sig in _UNWIND_SIGNALS:
-        try:
-            if signal.getsignal(sig) is signal.SIG_DFL:
-                signal.signal(sig, _unwind)
-        except (ValueError, OSError):
-            pass
 
 
 class Robot:
@@ -297,7 +269,7 @@ class Robot:
             self.core.start(now)
             self._pump(now)
         _OPEN_ROBOTS.add(self)
-        _install_signals()
+        install_unwind()
         self._dispatcher = threading.Thread(target=self._dispatch_loop,
                                             name=f"p3dx-{self.name}-callbacks", daemon=True)
         self._dispatcher.start()
