@@ -22,9 +22,9 @@ from p3dx.driver import ConnectError, Robot
 from p3dx.driver.urls import UrlError, check_url
 from p3dx.emulator import RobotSpec, Server, World
 from p3dx.log import LogWriter
+from p3dx.mission.report import versus_paper as _versus_paper
 from p3dx.paths import fixture
 from p3dx.tools import cli
-from p3dx.tools.run import _versus_paper
 
 MISSION = fixture("missions", "sim-circle.yaml").read_text()
 

@@ -31,10 +31,9 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from p3dx import protocol as P
+from p3dx import teleop as TL
 from p3dx.emulator import Server, World
-from p3dx.tools import cli
-from p3dx.tools import teleop as T
-from p3dx.tools.teleop import (
+from p3dx.teleop import (
     ESC,
     KEY_DOWN,
     KEY_LEFT,
@@ -56,6 +55,7 @@ from p3dx.tools.teleop import (
     help_lines,
     render_status,
 )
+from p3dx.tools import cli
 
 DEG = math.pi / 180.0
 
@@ -298,13 +298,13 @@ def test_driver_notices_go_to_the_message_line_not_the_terminal(
         caplog: pytest.LogCaptureFixture) -> None:
     """A command-timeout warning from the driver's logger while the block is on screen
     reaches no handler above ``p3dx`` (stderr, here pytest's capture); after, it does again."""
-    notices = T._Notices()
-    with T._notices_to(notices):
+    notices = TL.Notices()
+    with TL.notices_to(notices):
         logging.getLogger("p3dx.link").warning(
             "%s: %s", "teleop", "no velocity command for 0.60 s: commanded zero velocity")
     logging.getLogger("p3dx.link").warning("after the session: on stderr again")
     assert [r.getMessage() for r in caplog.records] == ["after the session: on stderr again"]
-    session = T._Session.__new__(T._Session)  # only the message logic, no robot
+    session = TL.Session.__new__(TL.Session)  # only the message logic, no robot
     session.notices, session.events, session.message = notices, deque(), ""
     session.timed_out_at = session.last_drive_at = None
     session._timeout_type = type(None)

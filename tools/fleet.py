@@ -494,10 +494,11 @@ def _watch(w: Watcher, names: list[str], until: float, mission_id: str,
         final = [w.states.get(n) for n in names]
         metrics = trace.metrics()
     if metrics is not None:
-        from p3dx.tools.run import print_table
+        from p3dx.mission.report import report_lines
 
-        print_table(mission, metrics, f"fleet of {len(names)} daemons (their odometry)",
-                    {"wall_s": mission.duration_s}, w.out)
+        print("\n".join(report_lines(mission, metrics,
+                                      f"fleet of {len(names)} daemons (their odometry)",
+                                      {"wall_s": mission.duration_s})), file=w.out)
     bad = [n for n, s in zip(names, final, strict=True) if s is None or s.mode != "done"]
     if bad:
         why = _waiting_for(w, names, mission_id)

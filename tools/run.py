@@ -18,27 +18,18 @@ import dataclasses
 import json
 import math
 import sys
-import tempfile
-import threading
 import time
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from p3dx.control.mission import Mission, MissionError, load_mission, mission_metrics
-from p3dx.driver.urls import UrlError, check_url
 from p3dx.errors import Failure
+from p3dx.mission.report import report_lines
 from p3dx.paths import fixture, mission_file
-from p3dx.tools.cli import ToolError, ToolFailure
+from p3dx.tools.cli import ToolError
 
 DEFAULT_MISSION = "sim-circle.yaml"
-
-# The robustness preset of the missions issue: theta off by 20 % (a different pattern per
-# robot), one sample of loop latency (half each way) and 5 mm/s noise on the wheel velocities.
-ROBUST_THETA = ((1.2, 0.8, 1.2, 0.8, 1.2, 0.8), (0.8, 1.2, 0.8, 1.2, 0.8, 1.2),
-                (1.2, 1.2, 0.8, 0.8, 1.2, 1.2), (0.8, 0.8, 1.2, 1.2, 0.8, 0.8))
-
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("mission", nargs="?",
@@ -111,67 +102,7 @@ def list_missions(out: Any) -> None:
         print(f"{name:<18}{description}", file=out)
 
 
-def robust_faults(mission: Mission) -> list[Any]:
-    from p3dx.emulator import Faults
-
-    return [Faults(theta_scale=ROBUST_THETA[i % len(ROBUST_THETA)], latency_s=mission.t0_s / 2,
-                   velocity_noise_mps=0.005) for i in range(mission.n_robots)]
-
-
-def mission_faults(mission: Mission) -> list[Any]:
-    """The mission file's own ``emulator`` section as per-robot faults."""
-    from p3dx.emulator import Faults
-
-    e = mission.emulator
-    return [Faults(theta_scale=e.theta_scale[i] if e.theta_scale else 1.0,
-                   latency_s=e.latency_cycles * mission.t0_s / 2,
-                   velocity_noise_mps=e.velocity_noise_mps, slip=e.slip)
-            for i in range(mission.n_robots)]
-
-
-def with_usb_latency(faults: list[Any], args: argparse.Namespace) -> list[Any]:
-    ms = getattr(args, "usb_latency_ms", None)
-    if ms is None:
-        return faults
-    if not 0.0 <= ms <= 255.0:
-        raise ToolError(f"--usb-latency-ms: expected a timer period in [0, 255] ms, got {ms:g}")
-    return [dataclasses.replace(f, usb_latency_ms=ms) for f in faults]
-
-
-def serial_kind(args: argparse.Namespace) -> str:
-    """How the serial lines run, for the report line."""
-    baud = "9600 baud" if getattr(args, "no_hostbaud", False) else "38400 baud (HOSTBAUD)"
-    ms = getattr(args, "usb_latency_ms", None)
-    return baud + (f", USB adapter {ms:g} ms" if ms else "")
-
-
-def parse_robot_urls(mission: Mission, given: list[str]) -> list[str]:
-    urls: dict[str, str] = {}
-    names = [r.name for r in mission.robots]
-    for item in given:
-        name, sep, url = item.partition("=")
-        if not sep or not url:
-            raise ToolError(f"--robot {item!r}: expected NAME=URL, e.g. r1=/dev/ttyUSB0")
-        if name not in names:
-            raise ToolError(f"--robot {item!r}: no robot {name!r} in the mission "
-                            f"(robots: {', '.join(names)})")
-        urls[name] = url
-    for spec in mission.robots:
-        if spec.name not in urls and spec.url:
-            urls[spec.name] = spec.url
-    missing = [n for n in names if n not in urls]
-    if missing:
-        raise ToolError(f"no URL for robot(s) {', '.join(missing)}: give --robot NAME=URL for "
-                        "every robot of the mission (or none, for emulated robots)")
-    for name in names:  # every URL, before the first robot is opened
-        try:
-            check_url(urls[name])
-        except UrlError as exc:
-            raise ToolError(f"--robot {name}: {exc}") from None
-    return [urls[n] for n in names]
-
-
-def confirm_real_robots(mission: Mission, urls: list[str], a_m: float, *, yes: bool,
+def confirm_real_robots(mission: Mission, urls: list[str], lines: list[str], *, yes: bool,
                         stdin: Any = None, out: Any = None) -> None:
     """Before real robots move: show where each must stand, and wait for the operator's "y".
 
@@ -179,17 +110,12 @@ def confirm_real_robots(mission: Mission, urls: list[str], a_m: float, *, yes: b
     drives the formation into the wrong places (or into each other). With ``yes`` the table is
     shown and the run starts; without a terminal to ask on, the run is refused.
     """
-    from p3dx.mission import runner as R
-
     stdin = sys.stdin if stdin is None else stdin
     out = sys.stderr if out is None else out
     print(f"mission {mission.name}: {len(urls)} real robot(s) will move. Place each one first "
           "(mission frame, metres and degrees):", file=out)
-    for spec, url in zip(mission.robots, urls, strict=True):
-        x, y, yaw = spec.start
-        ax, ay, _ = R.axle_start(spec.start, a_m)
-        print(f"  {spec.name:<6} {url:<28} axle centre ({ax:+.2f}, {ay:+.2f}), facing "
-              f"{math.degrees(yaw):+.0f}°  (controlled point ({x:+.2f}, {y:+.2f}))", file=out)
+    for line in lines:
+        print(line, file=out)
     if yes:
         return
     if not (hasattr(stdin, "isatty") and stdin.isatty()):
@@ -206,38 +132,6 @@ class Declined(Failure):
     """The operator did not confirm the start: nothing moved (exit 1, not a usage error)."""
 
 
-class MissionLog:
-    """What ``--log`` records beside the robots' own records: the mission and its steps.
-
-    Every robot, threaded or lock-step, logs its bytes, commands, states and poses itself
-    (`p3dx.log.records`), so the mission adds only ``/mission/info`` and ``/mission/formation``
-    (with the controller's ``uc``, ``wc``). One clock per log, the one the robots' records
-    use: in lock-step the virtual clock (0 when the run starts, the handshake before the
-    mission's first step), in real time the wall clock. The mission time (k * t0, from 0) is
-    the field ``t_s`` of every mission record.
-    """
-
-    def __init__(self, path: str, *, wall_clock: bool = False) -> None:
-        from p3dx.log import LogWriter
-
-        self.writer = LogWriter(path)
-        # Cycle times are monotonic in real time: the link's own wall offset, taken the same way
-        self.offset = time.time() - time.monotonic() if wall_clock else 0.0
-
-    def step(self, mission: Mission, names: list[str], k: int, cycle: Any, res: Any) -> None:
-        from p3dx.log import records
-
-        t = cycle.t + self.offset
-        if k == 0:  # what the log is of (`p3dx plot` titles its figure with the name)
-            records.write_mission_info(self.writer, t, mission, names)
-        actual = cycle.truth if cycle.truth is not None else cycle.measured
-        records.write_formation(self.writer, t, k=k, t_s=k * mission.t0_s, names=names,
-                                actual=actual, measured=cycle.measured, res=res)
-
-    def close(self) -> None:
-        self.writer.close()
-
-
 def load_robot_params(args: argparse.Namespace) -> Any:
     path = getattr(args, "params", None)
     if not path:
@@ -248,169 +142,46 @@ def load_robot_params(args: argparse.Namespace) -> Any:
 
 
 def execute(mission: Mission, args: argparse.Namespace, progress: bool) -> tuple[Any, str]:
-    from p3dx.mission import runner as R
+    """Run the mission as the options say (`p3dx.mission.session`); progress lines on stderr
+    once a second in real time."""
+    from p3dx.mission.session import RunSetup, run_session
 
-    params = load_robot_params(args)
-    real_time = bool(args.robot or args.realtime or any(r.url for r in mission.robots))
-    log = MissionLog(args.log, wall_clock=real_time) if args.log else None
-    writer = log.writer if log else None
-    server = None
-    thread = None
-    tmp = None
-    bridge = None
-    no_hostbaud = bool(getattr(args, "no_hostbaud", False))
-    driver_options = {"switch_to_baud": 0} if no_hostbaud else {}
-    try:
-        if args.robot or any(r.url for r in mission.robots):
-            if args.robust:
-                raise ToolError("--robust applies to emulated robots only")
-            if getattr(args, "usb_latency_ms", None) is not None:
-                raise ToolError("--usb-latency-ms applies to emulated robots only")
-            from p3dx.params import builtin_params
+    reached = [0.0]
+    last_print = [time.monotonic()]
 
-            urls = parse_robot_urls(mission, args.robot)
-            confirm_real_robots(mission, urls, (params or builtin_params("p3dx-sh")).a_m,
-                                yes=getattr(args, "yes", False))
-            fleet: Any = R.ThreadedFleet(mission, urls, log=writer,
-                                         params=params, **driver_options)
-            kind = "real robots"
-        else:
-            faults = robust_faults(mission) if args.robust else mission_faults(mission)
-            faults = with_usb_latency(faults, args)
-            if args.realtime:
-                from p3dx.emulator import RobotSpec, Server, World
-                from p3dx.params import builtin_params
-
-                base = params or builtin_params("p3dx-sh")
-                world = World([RobotSpec(name=r.name, pose=R.axle_start(r.start, base.a_m),
-                                         params=base, faults=f)
-                               for r, f in zip(mission.robots, faults, strict=True)])
-                tmp = tempfile.TemporaryDirectory(prefix="p3dx-run-")
-                server = Server(world, tcp_base=None, pty_prefix=str(Path(tmp.name) / "robot"))
-                thread = threading.Thread(target=server.serve_forever, daemon=True)
-                thread.start()
-                urls = [ep.pty_link for ep in server.endpoints]
-                fleet = R.ThreadedFleet(mission, urls, world=world,
-                                        log=writer, params=params,
-                                        **driver_options)
-                kind = f"emulated, real time over pseudo-terminals at {serial_kind(args)}"
-            elif (getattr(args, "serial", False) or no_hostbaud
-                  or getattr(args, "usb_latency_ms", None) is not None):
-                fleet = R.LockstepFleet(mission, params, faults=faults, log=writer,
-                                        link="serial", **driver_options)
-                kind = f"emulated, lock-step over serial lines at {serial_kind(args)}"
-            else:
-                fleet = R.LockstepFleet(mission, params, faults=faults, log=writer)
-                kind = "emulated, lock-step"
-        if getattr(args, "ros2", False):
-            from p3dx.tools.ros2 import mission_fleet
-
-            fleet, bridge = mission_fleet(fleet, mission)
-        total = int(round(mission.duration_s / mission.t0_s))
-        start = time.monotonic()
-        last_print = [start]
-
-        def on_step(k: int, cycle: Any, res: Any) -> None:
-            t = k * mission.t0_s
-            reached[0] = t
-            if log:
-                log.step(mission, fleet.names, k, cycle, res)
-            if bridge is not None:
-                bridge.step(k, res.xi_d)
-            now = time.monotonic()
-            if progress and now - last_print[0] >= 1.0:
-                last_print[0] = now
-                actual = cycle.truth if cycle.truth is not None else cycle.measured
-                err = np.hypot(*(actual[:, :2] - res.xi_d).T) * 1000
-                print(f"  t = {t:6.1f} s of {mission.duration_s:g}   errors (mm): "
-                      + "  ".join(f"{n} {e:7.1f}" for n, e in zip(fleet.names, err, strict=True)),
-                      file=sys.stderr)
-
-        reached = [0.0]
-        try:
-            run = R.run_mission(mission, fleet, on_step=on_step, steps=total)
-        except KeyboardInterrupt:
-            # run_mission's cleanup has stopped and closed every robot (stop, ENABLE 0, CLOSE)
-            print(f"p3dx run: interrupted at t = {reached[0]:.1f} s of {mission.duration_s:g}; "
-                  "robots stopped" + (f"; log so far: {args.log}" if args.log else ""),
+    def on_step(k: int, cycle: Any, res: Any) -> None:
+        t = k * mission.t0_s
+        reached[0] = t
+        now = time.monotonic()
+        if progress and now - last_print[0] >= 1.0:
+            last_print[0] = now
+            actual = cycle.truth if cycle.truth is not None else cycle.measured
+            err = np.hypot(*(actual[:, :2] - res.xi_d).T) * 1000
+            print(f"  t = {t:6.1f} s of {mission.duration_s:g}   errors (mm): "
+                  + "  ".join(f"{r.name} {e:7.1f}" for r, e in zip(mission.robots, err,
+                                                                  strict=True)),
                   file=sys.stderr)
-            raise
-        run.info["wall_s"] = time.monotonic() - start
-        run.info["misses"] = getattr(fleet, "misses", 0)
-        return run, kind
-    except R.FleetError as exc:  # a robot lost or not connected: a failure while running
-        raise ToolFailure(str(exc)) from None
-    finally:
-        if bridge is not None:
-            bridge.close()
-        if server is not None:
-            server.stop()
-            if thread is not None:
-                thread.join(2.0)
-            server.close()
-        if tmp is not None:
-            tmp.cleanup()
-        if log:
-            log.close()
 
+    def confirm(mission: Mission, urls: list[str], lines: list[str]) -> None:
+        confirm_real_robots(mission, urls, lines, yes=getattr(args, "yes", False))
 
-def _fmt(value: Any, digits: int = 1) -> str:
-    if value is None:
-        return "-"
-    return f"{value:.{digits}f}"
-
-
-def _versus_paper(paper: float, ss: float | None) -> str:
-    """How our error compares with the paper's, in words that hold for every ratio."""
-    if ss is None or not math.isfinite(ss):
-        return ""
-    if ss <= 0:
-        return ", below what the log resolves"
-    ratio = paper / ss
-    if ratio >= 2:
-        return f", {ratio:.0f} times smaller"
-    if ratio > 1:
-        return f", {100 * (1 - ss / paper):.0f} % smaller"
-    if ratio == 1:
-        return ", the same as the paper's"
-    return f", {ss / paper:.1f} times the paper's: not better"
-
-
-def print_table(mission: Mission, metrics: dict[str, Any], kind: str, info: dict[str, Any],
-                out: Any) -> None:
-    c = mission.controller
-    print(f"mission {mission.name}: {mission.description}", file=out)
-    print(f"  {mission.n_robots} robots, {kind}, law {c.law} (kx {c.kx}, ky {c.ky}, ku {c.ku}, "
-          f"kw {c.kw}), {mission.duration_s:g} s in {info.get('wall_s', 0):.1f} s wall",
-          file=out)
-    head = (f"  {'robot':<8}{'ss max':>9}{'rms':>8}{'alpha max':>11}{'l max':>8}"
-            f"{'hold':>8}{'heading':>9}{'converge':>10}")
-    print(head, file=out)
-    print(f"  {'':<8}{'mm':>9}{'mm':>8}{'deg':>11}{'mm':>8}{'mm':>8}{'deg':>9}{'s':>10}",
-          file=out)
-    for name, r in metrics["robots"].items():
-        print(f"  {name:<8}{_fmt(r.get('ss_max_mm')):>9}{_fmt(r.get('rms_mm')):>8}"
-              f"{_fmt(r.get('ss_alpha_max_deg'), 2):>11}{_fmt(r.get('ss_l_max_mm')):>8}"
-              f"{_fmt(r.get('hold_max_mm')):>8}{_fmt(r.get('final_heading_error_deg'), 2):>9}"
-              f"{_fmt(r.get('t_converge_s')):>10}", file=out)
-    print(f"  {'all':<8}{_fmt(metrics['ss_max_mm']):>9}{_fmt(metrics['rms_mm']):>8}"
-          f"{'':>11}{'':>8}{_fmt(metrics['hold_max_mm']):>8}"
-          f"{_fmt(metrics['final_heading_error_deg'], 2):>9}"
-          f"{_fmt(metrics['t_converge_s']):>10}", file=out)
-    paper = mission.paper_error_mm
-    if paper is not None:
-        ss = metrics["ss_max_mm"]
-        ratio = _versus_paper(paper, ss)
-        print(f"  paper: largest |ex|, |ey| after convergence < {paper:g} mm; "
-              f"here {_fmt(ss)} mm{ratio}", file=out)
-    delay = info.get("loop_latency_s")
-    if delay is not None:
-        print("  loop latency as the controller estimates it (ms): "
-              + "  ".join(f"{n} {1000 * d:.0f}" for n, d in zip(metrics["robots"], delay,
-                                                                 strict=False)), file=out)
-    if info.get("misses"):
-        print(f"  {info['misses']} control steps ran without a fresh SIP from every robot",
-              file=out)
+    wrap = None
+    if getattr(args, "ros2", False):
+        from p3dx.tools.ros2 import mission_fleet as wrap
+    setup = RunSetup(robots=tuple(args.robot), realtime=bool(args.realtime),
+                     robust=bool(args.robust), serial=bool(getattr(args, "serial", False)),
+                     no_hostbaud=bool(getattr(args, "no_hostbaud", False)),
+                     usb_latency_ms=getattr(args, "usb_latency_ms", None),
+                     params=load_robot_params(args), log=args.log, confirm=confirm,
+                     wrap_fleet=wrap, on_step=on_step)
+    try:
+        return run_session(mission, setup)
+    except KeyboardInterrupt:
+        # the session's cleanup has stopped and closed every robot (stop, ENABLE 0, CLOSE)
+        print(f"p3dx run: interrupted at t = {reached[0]:.1f} s of {mission.duration_s:g}; "
+              "robots stopped" + (f"; log so far: {args.log}" if args.log else ""),
+              file=sys.stderr)
+        raise
 
 
 def run(args: argparse.Namespace) -> int:
@@ -444,7 +215,7 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(metrics, default=float))
     else:
-        print_table(mission, metrics, kind, mission_run.info, sys.stdout)
+        print("\n".join(report_lines(mission, metrics, kind, mission_run.info)))
     if args.plot:
         from p3dx.tools.plotting import plot_run
 
