@@ -121,10 +121,11 @@ def test_keys_make_a_ca_and_certificates_a_node_accepts(keys: Path) -> None:
 
 
 def _readme_openssl_recipe(name: str) -> str:
-    """The README's openssl recipe (an indented block), for robot r1 and then ``name``."""
-    text = (Path(__file__).parents[1] / "README.md").read_text()
+    """The fleet page's openssl recipe (an indented block), for robot r1 and then ``name``."""
+    text = (Path(__file__).parents[1] / "docs" / "fleet.md").read_text()
     block = text[text.index("    openssl req -x509"):]
-    block = "\n".join(line[4:] for line in block[:block.index("\n\n")].splitlines())
+    end = block.find("\n\n")  # the indented block ends at a blank line or the page's end
+    block = "\n".join(line[4:] for line in (block if end < 0 else block[:end]).splitlines())
     ca, leaf = block.split("\nopenssl req -newkey", 1)
     leaf = "openssl req -newkey" + leaf
     return "\n".join(["set -e", ca, leaf, leaf.replace("r1", name)]) + "\n"
