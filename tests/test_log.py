@@ -628,3 +628,26 @@ def test_a_lockstep_run_log_is_on_its_virtual_clock(tmp_path: Path) -> None:
     commands = [r.data for r in records if r.topic == "/r2/command"]
     assert commands and all("name" in c and "fields" in c for c in commands)
     assert {"/r2/raw/rx", "/r2/raw/tx", "/r2/sip", "/tf"} <= {r.topic for r in records}
+
+
+def test_close_returns_when_an_interrupted_write_left_the_lock_held(tmp_path: Path) -> None:
+    """A Ctrl-C between a write's lock acquisition and its ``with`` block leaves the writer's
+    reentrant lock held by the main thread: close() must still finish the file and return
+    (it used to wait for the flusher thread, blocked on that lock, forever)."""
+    import threading
+
+    from p3dx.log import LogWriter, read
+
+    w = LogWriter(tmp_path / "x.mcap")
+    w.message("/a", 1.0, {"v": 1}, "p3dx.Event")
+    done = threading.Event()
+
+    def interrupted_then_closed() -> None:
+        w._cond.acquire()  # what the interrupted ``with self._cond:`` leaves behind
+        w.close()
+        done.set()
+
+    t = threading.Thread(target=interrupted_then_closed, daemon=True)
+    t.start()
+    assert done.wait(30.0), "close() hung"
+    assert [r.data for r in read(tmp_path / "x.mcap")] == [{"v": 1}]

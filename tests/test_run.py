@@ -12,6 +12,7 @@ import pytest
 
 from p3dx.control.mission import mission_metrics
 from p3dx.paths import fixture
+from p3dx.errors import InputError
 from p3dx.tools import run as run_tool
 
 MISSIONS = ["sim-circle", "sim-eight", "sim-line", "exp-line", "exp-fixed-point",
@@ -151,10 +152,10 @@ def test_robot_urls_drive_robots_on_tcp() -> None:
 
 def test_robot_url_errors_are_clear() -> None:
     args = args_for("exp-line", robot=["r9=socket://127.0.0.1:1"])
-    with pytest.raises(run_tool.ToolError, match="no robot 'r9'"):
+    with pytest.raises(InputError, match="no robot 'r9'"):
         run_tool.execute(run_tool.resolve_mission(args), args, progress=False)
     args = args_for("exp-line", robot=["r1=socket://127.0.0.1:1"])
-    with pytest.raises(run_tool.ToolError, match="r2, r3"):
+    with pytest.raises(InputError, match="r2, r3"):
         run_tool.execute(run_tool.resolve_mission(args), args, progress=False)
 
 

@@ -73,6 +73,8 @@ POSE_IN_FRAME = "foxglove.PoseInFrame"
 FRAME_TRANSFORM = "foxglove.FrameTransform"
 
 _MCAP_MAGIC = b"\x89MCAP0\r\n"
+# how long `LogWriter.close` waits for its flusher thread, which has nothing left to write
+_FLUSHER_JOIN_S = 1.0
 _NS_PER_S = 1_000_000_000
 _ROBOT_NAME = re.compile(r"[A-Za-z0-9_\-]+")
 _RAW_TOPIC = re.compile(r"/([A-Za-z0-9_\-]+)/raw/(rx|tx)")
@@ -334,7 +336,11 @@ class LogWriter:
                 self._writer.finish()
             finally:
                 self._file.close()
-        self._flusher.join()
+        # The file is complete: the flusher has nothing left to do. It is not waited for
+        # without end, because a Ctrl-C that lands between a write's lock acquisition and its
+        # ``with`` block leaves the (reentrant) lock held by this thread, and the flusher would
+        # then wait for it forever (a run interrupted that way hung at exit).
+        self._flusher.join(timeout=_FLUSHER_JOIN_S)
         if self._error is not None:
             raise OSError(f"{self.path}: background flush failed: {self._error}") from self._error
 
