@@ -11,8 +11,8 @@ import sys
 import pytest
 
 from p3dx.control.mission import mission_metrics
-from p3dx.paths import fixture
 from p3dx.errors import InputError
+from p3dx.paths import fixture
 from p3dx.tools import run as run_tool
 
 MISSIONS = ["sim-circle", "sim-eight", "sim-line", "exp-line", "exp-fixed-point",
