@@ -68,10 +68,10 @@ def test_the_calibration_residuals_say_which_is_u_and_which_omega() -> None:
     import matplotlib.pyplot as plt
 
     from p3dx import calibration as C
+    from p3dx.calibration.figure import figure_fit
     from p3dx.calibration.session import emulated_robot, run_excitation
     from p3dx.emulator import Faults
     from p3dx.params import builtin_params
-    from p3dx.tools.calibrate import figure_fit
 
     builder = C.RecordingBuilder("robot")
     link = emulated_robot(Faults(velocity_noise_mps=0.005), 1, builder)

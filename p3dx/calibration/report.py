@@ -1,9 +1,10 @@
-"""Reporting a calibration: the params it yields, the YAML header, the printed table."""
+"""Reporting a calibration: the params it yields, the YAML header, the printed table, the JSON."""
 
 from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 
@@ -84,3 +85,29 @@ def format_report(cal: Calibration, *, nominal: Sequence[float] = THETA_PAPER,
     if cal.missing:
         tail.append(f"  {cal.missing} missing SIPs were interpolated")
     return "\n".join(out + tail)
+
+
+def result_json(cal: Any, res: dict[str, Any], out_path: str) -> dict[str, Any]:
+    """A calibration as one JSON object (``p3dx calibrate --json``): θ, their errors, the fit
+    and the held-out validation, where the data came from."""
+
+    v = cal.validation
+    d: dict[str, Any] = {
+        "robot": cal.robot, "source": res["kind"], "theta": cal.theta.tolist(),
+        "theta_std": cal.stderr.tolist(), "nominal": list(res["params"].theta),
+        "latency_ms": cal.latency_s * 1000, "latency_estimated": cal.latency_estimated,
+        "sip_cycle_s": cal.dt,
+        "fit": {"samples": cal.fit.samples, "rms_u_mps": cal.fit.rms_u,
+                "rms_w_radps": cal.fit.rms_w},
+        "naive_fit": None if cal.naive is None else {
+            "theta": cal.naive.theta.tolist(), "rms_u_mps": cal.naive.rms_u,
+            "rms_w_radps": cal.naive.rms_w},
+        "validation": {"holdout": cal.holdout, "samples": len(v.t), "r2_u": v.r2_u,
+                       "r2_w": v.r2_w, "rms_u_mps": v.rms_u, "rms_w_radps": v.rms_w},
+        "excitation_s": res["excitation_s"], "missing_sips": cal.missing,
+        "out": out_path, "log": res["log"],
+    }
+    if res["truth"] is not None:
+        d["true_theta"] = [float(x) for x in res["truth"]]
+        d["errors"] = theta_errors(cal.theta, res["truth"])
+    return d

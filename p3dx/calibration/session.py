@@ -7,12 +7,17 @@ recording every byte and state into a `RecordingBuilder` as it passes.
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable
+from dataclasses import dataclass
 from typing import Any
+
+import numpy as np
 
 from p3dx.calibration.errors import SafetyError
 
-__all__ = ["drive", "emulated_robot", "finish", "prepare", "run_excitation"]
+__all__ = ["Source", "drive", "emulated_robot", "excite_emulated", "excite_robot", "finish",
+           "from_log", "prepare", "run_excitation"]
 
 
 def emulated_robot(faults: Any, seed: int, builder: Any, log: Any = None,
@@ -136,3 +141,102 @@ def run_excitation(robot: Any, area_text: str, *, quick: bool,
     prepare(robot)
     first, last = drive(robot, runner)
     return (last - first) * dt, plan
+
+
+# ---------------------------------------------------------------------------------------------
+# Where a calibration's data come from
+
+
+@dataclass(frozen=True)
+class Source:
+    """The data a fit takes: the recording, the params the robot ran with, how long the
+    excitation was (s, None if unknown), the true θ (emulated robots), the log written or
+    read, and what the data are (for the report)."""
+
+    recording: Any
+    params: Any
+    excitation_s: float | None
+    truth: Any
+    log: str | None
+    kind: str
+
+
+def _marker_logger(log: Any, builder: Any, name: str, clock: Callable[[], float]
+                   ) -> Callable[[Any], None]:
+    from p3dx.calibration.recording import MARKER_TOPIC
+
+    def on_marker(m: Any) -> None:
+        if builder is not None:
+            builder.marker(m)
+        if log is not None:
+            log.message(MARKER_TOPIC, clock(), {"robot": name, "seq": m.seq, "name": m.name,
+                                                "kind": m.kind}, "p3dx.CalibrationSegment")
+
+    return on_marker
+
+
+def excite_emulated(faults: Any, seed: int, *, name: str, log_path: str | None, space: str,
+                    quick: bool, report: Callable[[str], None] | None = None) -> Source:
+    """The excitation on an emulated robot in lock-step (θ off by ``faults.theta_scale``)."""
+    from p3dx.calibration.recording import RecordingBuilder
+    from p3dx.log import LogWriter
+    from p3dx.params import builtin_params
+
+    builder = RecordingBuilder(name, source="emulated, lock-step")
+    log = LogWriter(log_path) if log_path else None
+    try:
+        robot = emulated_robot(faults, seed, builder, log, name=name)
+        duration, _ = run_excitation(robot, space, quick=quick, report=report,
+                                     on_marker=_marker_logger(log, builder, name, robot.clock))
+        finish(robot)
+        robot.close()
+    finally:
+        if log is not None:
+            log.close()
+    nominal = np.asarray(builtin_params("p3dx-sh").theta)
+    truth = nominal * np.broadcast_to(np.asarray(faults.theta_scale, dtype=float), (6,))
+    return Source(builder.build(), robot.params, duration, truth, log_path,
+                  "emulated, lock-step")
+
+
+def excite_robot(url: str, *, params: Any, name: str, log_path: str, timeout: float,
+                 space: str, quick: bool, report: Callable[[str], None] | None = None) -> Source:
+    """The excitation on the robot at ``url``, logged to ``log_path`` and read back from it
+    (exactly what a fit of that log would see). The robot is always stopped and closed."""
+    from p3dx.calibration.recording import RecordingBuilder, recording_from_log
+    from p3dx.driver import Robot
+    from p3dx.log import LogWriter
+
+    log = LogWriter(log_path)
+    robot = None
+    try:
+        robot = Robot.connect(url, params=params, log=log, name=name, timeout=timeout)
+        on_marker = _marker_logger(log, RecordingBuilder(name), name, time.time)
+        duration, _ = run_excitation(robot, space, quick=quick, report=report,
+                                     on_marker=on_marker)
+        finish(robot)
+        robot_params = robot.params
+    finally:
+        if robot is not None:
+            robot.close()  # stop, ENABLE 0, CLOSE
+        log.close()
+    rec = recording_from_log(log_path, robot=name)
+    return Source(rec, robot_params, duration, None, log_path, f"robot {url}")
+
+
+def from_log(path: str, *, name: str | None, params: Any) -> Source:
+    """A log's recording; params: the given ones, else the built-in ones of its subtype."""
+    from p3dx.calibration.recording import recording_from_log
+    from p3dx.params import UnknownRobotError, builtin_params
+
+    rec = recording_from_log(path, robot=name, params=params)
+    if params is None:
+        try:
+            params = builtin_params(rec.subtype or "p3dx-sh")
+        except UnknownRobotError:
+            params = builtin_params("p3dx-sh")
+    excitation = None
+    ends = [m.seq for m in rec.markers if m.kind == "end"]
+    if rec.markers and ends:
+        excitation = (max(ends) - min(m.seq for m in rec.markers)) * params.sip_cycle_s
+    return Source(rec, params, excitation, None, path, f"log {path}")
