@@ -135,7 +135,7 @@ class LoopbackFleet:
                  fleet: str = "lf", only: tuple[str, ...] | None = None,
                  mission=MISSION) -> None:
         from p3dx.emulator import RobotSpec, Server
-        from p3dx.fleet_run import axle_start
+        from p3dx.mission.runner import axle_start
         from p3dx.tools.bench_fleet import RecordingWorld, free_ports
 
         self.names = names
