@@ -126,7 +126,13 @@ QUANTITIES: tuple[tuple[str, str, str], ...] = (
     ("rot_accel", "turn acceleration", "rad/s^2"),
     ("distance", "distance to the nearest robot", "m"),
     ("stop", "stop to reach its pose in", "s"),
+    ("start_gap", "gap from its start to its place at t = 0", "m"),
 )
+
+#: A robot's place at t = 0 may be this far from where it starts (m): the robots converge
+#: from their starts (the generalisation test places them up to 2.5 m off); a reference that
+#: starts farther away is a mistake (or a reference that is not what was meant), refused.
+MAX_START_GAP_M = 5.0
 
 #: The leader's manoeuvre to a pose at a stop (control/posture.py, via the goal: drive on by a,
 #: turn, back off by a, each ending on a proportional approach) takes about this long (s) plus
@@ -308,23 +314,32 @@ def check_mission(mission: Mission, limits: list[RobotLimits]) -> Feasibility:
         lasts = (min(b_k, steps) - a_k) * t0
         if need - lasts > worst_stop[0] - worst_stop[2]:
             worst_stop = (need, float(ts[a_k]), lasts)
-        if need > lasts:
+        if not need <= lasts:  # NaN: a need not computed is never within the limit
             result.violations.append(Violation(float(ts[a_k]), names[0], said["stop"], need,
                                                lasts, "s"))
     units = {q: unit for q, _, unit in QUANTITIES}
     said = {q: text for q, text, _ in QUANTITIES}
     for i, name in enumerate(names):
+        start = mission.robots[i].start
+        gap0 = math.hypot(float(xy[0, i, 0]) - start[0], float(xy[0, i, 1]) - start[1])
+        result.peaks[name]["start_gap"] = (gap0, 0.0, MAX_START_GAP_M)
+        if not gap0 <= MAX_START_GAP_M:
+            result.violations.append(Violation(0.0, name, said["start_gap"], gap0,
+                                               MAX_START_GAP_M, "m"))
         for q in units:
-            if q == "stop":  # the leader's, above
+            if q in ("stop", "start_gap"):  # the leader's, above; the start, just now
                 continue
             limit = _limit_of(q, limits[i])
             series = gap[:, i] if q == "distance" else values[q][:, i]
+            # NaN (a need that could not be computed) is never within a limit: the
+            # comparisons are written so that it counts as exceeding it (np.argmax and
+            # np.argmin return a NaN's index).
             if q == "distance":
                 worst = int(np.argmin(series))
-                bad = np.nonzero(series < limit)[0]
+                bad = np.nonzero(~(series >= limit))[0]
             else:
                 worst = int(np.argmax(series))
-                bad = np.nonzero(series > limit)[0]
+                bad = np.nonzero(~(series <= limit))[0]
             result.peaks[name][q] = (float(series[worst]), float(ts[worst]), limit)
             if bad.size:
                 result.violations.append(Violation(float(ts[bad[0]]), name, said[q],

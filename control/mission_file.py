@@ -38,6 +38,12 @@ from .mission_spec import (
     RobotSpec,
 )
 
+#: The largest magnitude of any number of a mission (m, s, m/s, degrees, turns): 100 km is
+#: far beyond any floor a P3-DX drives, and within it a reference's arithmetic keeps far
+#: below a millimetre (a circle of radius 1e20 m put its reference 6 km off by cancellation,
+#: and NaN at 1e308).
+MAX_MAGNITUDE = 1.0e5
+
 
 class _Fields:
     """Reads one mapping of a mission file with the path of each field for messages."""
@@ -91,6 +97,8 @@ class _Fields:
             self.fail(key, f"expected a number >= {lo}, got {quote(value)}")
         if hi is not None and value > hi:
             self.fail(key, f"expected a number <= {hi}, got {quote(value)}")
+        if abs(value) > MAX_MAGNITUDE:
+            self.fail(key, f"expected a number within +-{MAX_MAGNITUDE:g}, got {quote(value)}")
         return float(value)
 
     def text(self, key: str, default: Any = ..., choices: Sequence[str] | None = None,
@@ -176,8 +184,10 @@ def _xy_list(f: _Fields, key: str) -> list[tuple[float, float]]:
     out = []
     for where, item in f.items(key, MAX_SEGMENTS):
         if (not isinstance(item, list) or len(item) != 2
-                or not all(isinstance(v, int | float) and not isinstance(v, bool) for v in item)):
-            raise MissionError(f"{f.source}: {where}: expected [x_m, y_m], got {quote(item)}")
+                or not all(isinstance(v, int | float) and not isinstance(v, bool)
+                           and _finite(v) and abs(v) <= MAX_MAGNITUDE for v in item)):
+            raise MissionError(f"{f.source}: {where}: expected [x_m, y_m], numbers within "
+                               f"+-{MAX_MAGNITUDE:g}, got {quote(item)}")
         out.append((float(item[0]), float(item[1])))
     return out
 
@@ -304,6 +314,21 @@ def _plan_hold_turns(reference: T.Reference, changes: Sequence[FormationChange])
     return T.Reference(segments, start=start, heading=heading)
 
 
+def _check_reach(reference: T.Reference, duration: float, source: str) -> None:
+    """The reference is a finite path within MAX_MAGNITUDE of the origin over the whole
+    mission (sampled each second and at its end): numbers each in range can still combine
+    into one that is not."""
+    t = np.append(np.arange(0.0, duration, 1.0), duration)
+    p = reference.sample(t)
+    values = np.stack([p.x, p.y, p.vx, p.vy, p.psi, p.w])
+    bad = ~(np.isfinite(values).all(axis=0) & (np.abs(values[:2]) <= MAX_MAGNITUDE).all(axis=0))
+    if bad.any():
+        k = int(np.argmax(bad))
+        raise MissionError(f"{source}: reference: at t = {t[k]:g} s it is not a finite place "
+                           f"within {MAX_MAGNITUDE:g} m of the origin (x = {float(p.x[k]):.6g}, "
+                           f"y = {float(p.y[k]):.6g})")
+
+
 def parse_mission(data: Any, source: str = "<mission>") -> Mission:
     top = _Fields(data, "", source)
     name = top.text("name")
@@ -345,6 +370,7 @@ def parse_mission(data: Any, source: str = "<mission>") -> Mission:
         reference = T.Reference(segments, start=start, heading=heading)
     except ValueError as exc:
         raise MissionError(f"{source}: reference: {exc}") from None
+    _check_reach(reference, duration, source)
 
     changes = []
     for where, item in top.items("formation", MAX_FORMATION_CHANGES):

@@ -726,10 +726,11 @@ def test_three_daemons_fly_a_formation_and_stop_safely(tmp_path: Path) -> None:
         assert seen["r1"][-1][1].rejected == n_mission
         assert seen["r2"][-1][1].rejected == n_mission + n_state
 
-        # The leader freezes for 1 s (SIGSTOP): the followers stop, then resume.
+        # The leader freezes for 0.5 s (SIGSTOP, shorter than LEADER_GONE_S): the followers
+        # stop, then resume.
         time.sleep(max(0.0, start_t + 30.2 - time.time()))
         t_freeze = h.signal("r1", signal.SIGSTOP)
-        time.sleep(1.0)
+        time.sleep(0.5)
         t_thaw = h.signal("r1", signal.SIGCONT)
 
         # p3dx fleet estop: every robot gets E_STOP within 0.2 s.

@@ -218,29 +218,29 @@ def test_daemons_killed_and_restarted_during_a_mission(tmp_path: Path) -> None:
         t_back = time.time()
         assert _wait(lambda: _speed(h, "r3", t_back, time.time()) < 0.02, 3.0)
 
-        # --- the leader's daemon killed: its followers stop at once and wait
+        # --- the leader's daemon killed: its followers stop at once, wait at most
+        # LEADER_GONE_S, and end their parts saying why (a restart takes longer)
+        from p3dx.fleet.outage import LEADER_GONE_S
+
         t_kill = h.signal("r1", signal.SIGKILL)
         assert _wait(lambda: last("r2").mode == "leader-lost", 2.0), last("r2")
-        # --- back, without the mission: the follower's part ends, saying why
-        t_restart = h.restart("r1")
-        assert _wait(lambda: last("r2").mode == "stopped", 15.0), last("r2")
-        assert "leader r1 left the mission (its daemon is on no mission" in last("r2").error
+        assert _wait(lambda: last("r2").mode == "stopped", LEADER_GONE_S + 5.0), last("r2")
+        assert "leader r1: no usable state for" in last("r2").error, last("r2").error
         assert last("r2").mission == mid
-        # the restarted leader heard from its follower what it left
+        t_restart = h.restart("r1")
         report = {
             "r3 told after ready s": round(next(t for t, m in seen["r3"] if t > r3_ready
                                                 and m.error) - r3_ready, 3),
-            "r1 told after ready s": round(next(t for t, m in seen["r1"] if t > t_restart
-                                                and m.error) - t_restart, 3),
-            "r2 stopped after r1 ready s": round(next(t for t, m in seen["r2"] if t > t_restart
-                                                      and m.mode == "stopped") - t_restart, 3)}
+            "r2 stopped after r1 killed s": round(next(t for t, m in seen["r2"] if t > t_kill
+                                                       and m.mode == "stopped") - t_kill, 3)}
         print(report)
-        told = [m.error for t, m in seen["r1"] if t > t_restart and m.error]
-        assert any(f"mission {mid} (robots r1, r2, r3) waits for this robot, its leader" in e
-                   for e in told), told
+        # back, without the mission: nobody runs it any more, nothing resumes
+        assert _wait(lambda: seen["r1"] and seen["r1"][-1][0] > t_restart, 5.0)
+        time.sleep(1.0)
+        assert last("r1").mode == "idle" and last("r2").mode == "stopped"
         assert _speed(h, "r2", t_kill + 1.0, time.time()) < 0.02
         status = h.cli("status", "--once")
-        assert re.search(r"r2\s+stopped .*leader r1 left the mission", status.stdout), \
+        assert re.search(r"r2\s+stopped .*leader r1: no usable state", status.stdout), \
             status.stdout
         try:
             out = watch.communicate(timeout=10)[0]

@@ -297,11 +297,13 @@ def test_a_leader_whose_link_was_severed_stops_its_followers(tmp_path) -> None:
         assert after and after[-1].mode == "stopped", [s.mode for s in after]
         assert "link lost" in (after[-1].error or ""), after[-1].error
         assert any(s.mode == "lost" for s in after)
-        # The follower stopped on it and stays stopped: zero commands, at rest.
+        # The follower stopped on it and stays stopped: zero commands, at rest (its part
+        # ended after LEADER_GONE_S).
         t_lost = next(s.t for s in after if s.mode in ("lost", "stopped"))
         follower = [s for s in seen["r2"] if s.t > t_lost + 0.3]
-        assert follower and {s.mode for s in follower} == {"leader-lost"}, \
+        assert follower and {s.mode for s in follower} <= {"leader-lost", "stopped"}, \
             {s.mode for s in follower}
+        assert follower[-1].mode == "stopped" and "no usable state" in follower[-1].error
         assert all(s.cmd == (0.0, 0.0) for s in follower)
         assert abs(world.true_states()[1][3]) < 0.02
     finally:

@@ -109,6 +109,11 @@ class Daemon(MissionWorker):
         self._pending: dict[str, str] = {}
         self._cancelled: OrderedDict[str, str] = OrderedDict()
         self.leader: FollowedLeader | None = None
+        #: the leader's watch over its followers (`p3dx.fleet.outage`), while it leads
+        self.followers: Any = None
+        #: another daemon publishing as this robot: (its instance, its uptime s, monotonic
+        #: time last heard, whether this daemon started after it)
+        self.duplicate: tuple[str, float, float, bool] | None = None
         self.last_cmd = (0.0, 0.0)
         #: why this robot's part of the mission ended on its own (link, motors, stall,
         #: e-stop button); reported in the state's error until the next start
@@ -307,6 +312,8 @@ class Daemon(MissionWorker):
                 was = self.mode
                 t_use = time.time()
                 decision = role.step(t_sip, own, aligned)
+                if role.is_leader and decision.end is None:
+                    decision = self._leader_alone(role, decision)
                 if decision.command is not None:
                     self.robot.set_velocity(*decision.command)
                     self.last_cmd = decision.command
@@ -314,14 +321,19 @@ class Daemon(MissionWorker):
                     self.mode = decision.mode
                     self.last_k = decision.k
                     self.last_err = decision.err_m
-                if role.finished:
+                if decision.end is not None:
+                    # It lost its fleet: its part ends, stopped; nothing resumes it.
+                    fault = ("stopped", decision.end)
+                    self._abort("stopped", decision.end)
+                    self.fault += "; start a new mission"
+                elif role.finished:
                     self._end_mission("done", "mission complete")
                     self.mode = "done"
                 mode_changed = (was, self.mode)
             else:
                 mode_changed = (self.mode, self.mode)
         if fault is not None:
-            self.event("error", fault[1])
+            self.event("error" if fault[0] != "stopped" else "warning", self.fault or fault[1])
         t_cmd = self.robot.last_tx_time if decision and decision.command else None
         # The state goes out right after the command: the followers get it at once.
         msg = self._publish_state(t_sip, own, st.battery_v)
@@ -340,8 +352,8 @@ class Daemon(MissionWorker):
             mission=self.mission_id, k=self.last_k,
             t_s=None if role is None else t_sip - role.start_t, err_m=self.last_err,
             rejected=self.counters.total_rejected,
-            error=(self.fault or self.counters.last_error or self._outside_text()
-                   or "")[:FL.MAX_TEXT] or None,
+            error=(self.fault or self._duplicate_text() or self.counters.last_error
+                   or self._outside_text() or "")[:FL.MAX_TEXT] or None,
             battery_v=battery_v, robots=self.mission_robots, estop=self.latch.latest,
             instance=self.instance, up_s=round(time.monotonic() - self._born, 3))
         self.bus.publish(FL.state_key(self.cfg.fleet, self.name), FL.encode(msg))
@@ -351,12 +363,31 @@ class Daemon(MissionWorker):
         """No role runs from here (lock held). A running mission's end is logged: with its
         ``/mission/info`` it delimits the mission in the log (`p3dx plot` draws each apart)."""
         role, self.role = self.role, None
+        self.followers = None
         if role is None:
             return
         now = time.time()
         self._log("/mission/end", now, {
             "robot": self.name, "mission": self.mission_id, "how": how, "reason": reason,
             "t_s": now - role.start_t, "k": self.last_k}, "p3dx.MissionEvent")
+
+    def _leader_alone(self, role: Any, decision: Any) -> Any:
+        """The leader's step, unless none of its followers was heard running the mission
+        for FOLLOWERS_GONE_S (lock held): then its part ends."""
+        from p3dx.fleet.outage import FOLLOWERS_GONE_S
+
+        watch = self.followers
+        if watch is None or decision.mode in ("skip", "waiting", "done"):
+            return decision
+        now = time.monotonic()
+        watch.own_step(now)
+        if not watch.gone(now):
+            return decision
+        import dataclasses
+
+        return dataclasses.replace(decision, mode="stopped", command=(0.0, 0.0), end=(
+            f"no follower heard running the mission for {now - watch.last_heard:.1f} s (cut "
+            f"off, stopped or restarted; a leader waits {FOLLOWERS_GONE_S:g} s at most)"))
 
     def _robot_fault(self, st: Any) -> tuple[str, str] | None:
         """The robot's own reason it cannot run the mission, from this SIP."""
@@ -479,7 +510,7 @@ class Daemon(MissionWorker):
             with self._lock:
                 cancelled = self._cancelled.get(msg.id)
                 refusal = self.starts.refusal(msg.id, msg.sender, msg.t) \
-                    or self._latched_refusal(msg)
+                    or self._latched_refusal(msg) or self._duplicate_refusal(msg)
                 if cancelled is None and refusal is None:
                     self.starts.received(msg.id, msg.sender, msg.t)
                     self._pending[msg.id] = ref
@@ -660,6 +691,12 @@ class Daemon(MissionWorker):
             return  # this daemon's own state
         # Whatever its clock says: an e-stop learned late is still an e-stop.
         self._learn_estop(msg)
+        if msg.sender == self.name:
+            self._same_name(msg)
+            return
+        watch = self.followers
+        if watch is not None and msg.mission is not None and msg.mission == self.mission_id:
+            watch.heard(msg.sender, msg.mode, time.monotonic())
         if self.role is not None:
             return
         try:
@@ -675,6 +712,38 @@ class Daemon(MissionWorker):
             self.outside = (msg.mission, text, time.monotonic())
         if news:
             self.event("warning", text)
+
+    def _same_name(self, msg: Any) -> None:
+        """Another daemon publishes states as this robot (two computers configured with one
+        robot name): both say so, both refuse missions while it lasts, and the one that
+        started later (the shorter uptime, by each one's own clock) ends any part it runs."""
+        now = time.monotonic()
+        theirs = msg.up_s or 0.0
+        later = (now - self._born, self.instance) < (theirs, msg.instance or "")
+        with self._lock:
+            news = self.duplicate is None or self.duplicate[0] != msg.instance
+            self.duplicate = (msg.instance or "?", theirs, now, later)
+            text = self._duplicate_text() or ""
+            ended = later and self.role is not None
+            if ended:
+                self._abort("stopped", text)
+        if news or ended:
+            self.event("error", self.fault if ended and self.fault else text)
+
+    def _duplicate_text(self) -> str | None:
+        from p3dx.fleet.outage import DUPLICATE_FRESH_S
+
+        dup = self.duplicate
+        if dup is None or time.monotonic() - dup[2] > DUPLICATE_FRESH_S:
+            return None
+        when = "before" if dup[3] else "after"
+        return (f"robot name {self.name} is used by another daemon too (instance {dup[0]}, "
+                f"started {when} this one {self.instance}): each robot's daemon needs its own "
+                "name; missions refused while both run")
+
+    def _duplicate_refusal(self, msg: Any) -> str | None:
+        text = self._duplicate_text()
+        return None if text is None else f"mission {msg.id}: {text}"
 
     def _outside_text(self) -> str | None:
         from p3dx.fleet.restarts import OUTSIDE_FRESH_S

@@ -91,6 +91,10 @@ class MissionWorker:
                 self.event("info", f"mission {msg.id}: this robot is not in it; idle", ref)
             return
         index = names.index(self.name)
+        gap_refusal = self._far_from_start(mission, index, msg.id)
+        if gap_refusal is not None:
+            self._refuse(gap_refusal, ref)
+            return
         robot = self.robot
         last = self._last_sip_wall or now
         phase = (last - msg.start_t) % mission.t0_s
@@ -129,6 +133,24 @@ class MissionWorker:
         self.event("info", f"mission {msg.id} ({mission.name}, {mission.duration_s:g} s): "
                            f"{what}; starts in {msg.start_t - time.time():.2f} s", ref)
 
+    def _far_from_start(self, mission: Any, index: int, mission_id: str) -> str | None:
+        """Why the mission must be refused if its reference starts far from this robot: its
+        place at t = 0 against where the robot stands (with a pose in the config, its
+        odometry is in the fleet's frame), else against its start in the mission (where the
+        odometry will say it stands)."""
+        from p3dx.control.feasibility import MAX_START_GAP_M
+        from p3dx.fleet.missions import start_gap
+
+        own = self._last_own
+        at = (float(own[0]), float(own[1])) if self.cfg.pose is not None and own is not None \
+            else mission.robots[index].start[:2]
+        gap = start_gap(mission, index, at)
+        if gap <= MAX_START_GAP_M:
+            return None
+        return (f"mission {mission_id}: this robot's place at t = 0 is {gap:.3g} m from where "
+                f"it stands (at most {MAX_START_GAP_M:g} m: the reference starts far from the "
+                "robots)")
+
     def _install(self, role: Any, mission_id: str, data: Any, mission: Any, index: int,
                  robot: Any) -> None:
         """Make ``role`` the running mission (lock held: nothing else commands meanwhile)."""
@@ -148,6 +170,13 @@ class MissionWorker:
         self.mission_data = data
         self.estopped = False
         self.mode = "waiting"
+        from p3dx.fleet.outage import FollowersWatch
+
+        # The leader's followers: silence counts from the mission's start (a follower still
+        # building it is not gone).
+        self.followers = None if index != 0 else FollowersWatch(
+            self.mission_robots[1:],
+            time.monotonic() + max(0.0, role.start_t - time.time()))
         self.last_k = None
         self.last_err = None
         # What the log holds from here on, until its /mission/end (one clock: the wall's;

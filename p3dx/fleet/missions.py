@@ -3,9 +3,12 @@ changes applied to a running mission."""
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
-from p3dx.control.mission import Mission, MissionError, parse_mission
+import numpy as np
+
+from p3dx.control.mission import Mission, MissionController, MissionError, parse_mission
 from p3dx.fleet.messages import (
     MAX_MISSION_NODES,
     MAX_MISSION_ROBOTS,
@@ -72,6 +75,15 @@ def mission_from_text(text: str, source: str, *, max_duration_s: float = 3600.0)
     if mission.n_robots > MAX_MISSION_ROBOTS:
         raise MissionError(f"{source}: robots: at most {MAX_MISSION_ROBOTS}")
     return mission
+
+
+def start_gap(mission: Mission, index: int, position: tuple[float, float]) -> float:
+    """How far robot ``index``'s place at t = 0 is from ``position`` (m): a daemon refuses a
+    mission whose reference starts far from its robot (`p3dx check`: MAX_START_GAP_M)."""
+    n = mission.n_robots
+    ctl = MissionController(mission, np.zeros((n, 6)), np.full(n, 0.2), np.ones(n), np.ones(n))
+    place = ctl.plan(np.array([0.0]))[0][index]
+    return math.hypot(float(place[0]) - position[0], float(place[1]) - position[1])
 
 
 def apply_formation_change(data: Any, msg: FormationMsg, source: str) -> tuple[Any, Mission]:

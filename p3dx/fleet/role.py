@@ -21,6 +21,12 @@ from p3dx.control.mission import (
     StepResult,
     pair_mission,
 )
+from p3dx.fleet.outage import (
+    LEADER_GONE_S,
+    RESUME_DONE_M,
+    RESUME_RADIUS_M,
+    RESUME_SPEED_MPS,
+)
 
 # ---------------------------------------------------------------------------------------------
 # Time alignment and staleness
@@ -183,6 +189,8 @@ class Decision:
     result: StepResult | None = None
     leader: Aligned | None = None
     step_s: float = 0.0  # controller time
+    #: this robot's part of the mission ends here, for this reason (it lost its fleet)
+    end: str | None = None
 
 
 class FormationRole:
@@ -225,6 +233,13 @@ class FormationRole:
         # path); a follower that lost its leader resets it instead of building another.
         self.controller: MissionController = self._build()
         self._reset_due = False
+        #: the follower's first step without its leader (since it last had it), and whether
+        #: it had it at all; after an outage it is resuming until back at its place
+        self._lost_since: float | None = None
+        self._had_leader = False
+        self.resuming = False
+        #: the follower's distance to its place at its last step with its leader (m)
+        self._err_before = 0.0
         self.last_k: int | None = None
         self.finished = False
         self.skipped = 0  # SIPs that fell in a cycle already stepped
@@ -278,11 +293,23 @@ class FormationRole:
         else:
             if leader is None:
                 # No fresh leader: stop, and start the law afresh when the leader is back
-                # (its memory of commands sent would be wrong after a stop).
+                # (its memory of commands sent would be wrong after a stop). Gone too long
+                # (never seen: counted from the start): this part ends, nothing resumes it.
                 self.stale_cycles += 1
-                self._reset_due = True
+                self._reset_due = self._had_leader
+                if self._lost_since is None:
+                    self._lost_since = max(t, self.start_t + self.phase_s)
+                gone = t - self._lost_since
+                if gone >= LEADER_GONE_S:
+                    self.finished = True
+                    return Decision("stopped", k, (0.0, 0.0), end=(
+                        f"leader {self.leader}: no usable state for {gone:.1f} s (a follower "
+                        f"waits {LEADER_GONE_S:g} s at most)"))
                 return Decision("leader-lost", k, (0.0, 0.0))
             states = np.stack([np.asarray(leader.state, float), own_state])
+            self._lost_since = None
+            self._had_leader = True
+        back = self._reset_due  # the first step after an outage of the leader
         if self._reset_due:
             self.controller.reset()
             self._reset_due = False
@@ -294,4 +321,22 @@ class FormationRole:
         xi_d = (float(res.xi_d[row, 0]), float(res.xi_d[row, 1]))
         err = math.hypot(own_state[0] - xi_d[0], own_state[1] - xi_d[1])
         mode = res.mode if self.is_leader else "track"
+        if back:
+            self.resuming = True
+        if self.resuming:
+            # Back from an outage: only if its place did not get away from it by more than
+            # RESUME_RADIUS_M meanwhile, and slowly until it is as close as it was (no dash
+            # across the formation's area).
+            if not err - self._err_before <= RESUME_RADIUS_M:
+                self.finished = True
+                return Decision("stopped", k, (0.0, 0.0), xi_d, err, res, leader, step_s, end=(
+                    f"{err:.2f} m from its place when its leader came back, "
+                    f"{err - self._err_before:.2f} m farther than before the outage (it "
+                    f"resumes only within {RESUME_RADIUS_M:g} m of that)"))
+            if err <= max(RESUME_DONE_M, self._err_before):
+                self.resuming = False
+            else:
+                cmd = (max(-RESUME_SPEED_MPS, min(RESUME_SPEED_MPS, cmd[0])), cmd[1])
+        if not self.is_leader and not self.resuming:
+            self._err_before = err
         return Decision(mode, k, cmd, xi_d, err, res, leader, step_s)
