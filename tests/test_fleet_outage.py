@@ -120,7 +120,7 @@ def test_a_follower_back_far_from_its_place_ends_its_part() -> None:
 
 def test_the_leaders_watch_counts_only_its_running_followers_while_it_runs() -> None:
     w = FollowersWatch(["r2", "r3"], since=10.0)
-    assert not w.gone(10.5) and w.gone(10.0 + FOLLOWERS_GONE_S)
+    assert not w.gone(10.5) and not w.gone(100.0)  # never heard: it leads alone (--force)
     w.heard("r2", "track", 11.0)
     w.heard("r9", "track", 12.0)  # not a follower of this mission
     w.heard("r3", "stopped", 12.0)  # ended its part: not running

@@ -296,6 +296,11 @@ class Watcher:
                 self.changed.wait(left)
             return robots - self.alive
 
+    def wait_states(self, robots: set[str], timeout: float) -> None:
+        """Wait until a state of every robot of ``robots`` arrived (at most ``timeout`` s)."""
+        with self.changed:
+            self.changed.wait_for(lambda: robots <= set(self.states), timeout)
+
     def settle(self, wait: float) -> None:
         """Give the liveliness history and the first states up to ``wait`` s to arrive."""
         end = time.monotonic() + wait
@@ -550,6 +555,9 @@ def run(args: argparse.Namespace) -> int:
         if args.action in ("stop", "estop"):
             return _stop_every_robot(args, w, sender)
         if args.action == "status":
+            if w.robots:  # every listed robot's state, for at most --timeout
+                w.wait_for(set(w.robots), args.timeout)
+                w.wait_states(set(w.robots) & w.alive, args.timeout)
             w.settle(0.5)
             with w.lock:
                 seen = set(w.alive) | set(w.states)

@@ -36,17 +36,21 @@ class FollowersWatch:
 
     ``since``: the monotonic time from which silence counts (the mission's start, or the
     install if later): followers still building the mission are not gone. Only silence
-    while this daemon itself ran counts (`own_step` on each of its control steps)."""
+    while this daemon itself ran counts (`own_step` on each of its control steps). A leader
+    that never heard a follower run the mission leads alone (started so, knowingly: `p3dx
+    fleet start --force`); one that heard them and lost them all ends its part."""
 
     def __init__(self, followers: Iterable[str], since: float) -> None:
         self.followers = frozenset(followers)
         self.last_heard: float = since
+        self.heard_any = False
         self._own_last: float | None = None
 
     def heard(self, robot: str, mode: str, now: float) -> None:
         """A state of ``robot`` on the mission with mode ``mode`` arrived at ``now``."""
         if robot in self.followers and mode in RUNNING:
             self.last_heard = max(self.last_heard, now)
+            self.heard_any = True
 
     def own_step(self, now: float) -> None:
         if self._own_last is not None and now - self._own_last > OWN_STALL_S:
@@ -55,8 +59,9 @@ class FollowersWatch:
         self._own_last = now
 
     def gone(self, now: float) -> bool:
-        """True when no follower was heard running the mission for FOLLOWERS_GONE_S."""
-        return bool(self.followers) and now - self.last_heard >= FOLLOWERS_GONE_S
+        """True when its followers, once heard, were not heard running the mission for
+        FOLLOWERS_GONE_S."""
+        return self.heard_any and now - self.last_heard >= FOLLOWERS_GONE_S
 
 #: another daemon heard publishing as this robot within this long is still there (s)
 DUPLICATE_FRESH_S = 2.0
