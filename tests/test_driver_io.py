@@ -100,9 +100,11 @@ def _until(cond, timeout: float = 5.0, step: float = 0.02) -> bool:  # noqa: ANN
 
 @pytest.mark.parametrize("link", ["tcp", "pty"])
 def test_connect_drive_and_close(emu: Emulator, link: str) -> None:
-    t0 = time.monotonic()
     with Robot.connect(_url(emu, link), timeout=5.0) as robot:
-        assert time.monotonic() - t0 < 1.5
+        # connected at the first SYNC: no 1 s sync wait was needed (counted, not timed, so
+        # that a loaded machine gives the same verdict)
+        c = robot.counters()
+        assert c["sync_attempts"] == 1 and c["no_reply"] == 0 and c["already_open"] == 0, c
         assert robot.connected and robot.state is not None
         assert robot.identity is not None and robot.identity.subtype == "p3dx-sh"
         assert robot.identity.name == "robot1"
@@ -122,11 +124,11 @@ def test_connect_drive_and_close(emu: Emulator, link: str) -> None:
     assert robot.core.closed
     with pytest.raises(ConnectError):
         robot.wait_state(timeout=0.1)
-    # the next connection works at once
-    t1 = time.monotonic()
+    # the next connection works at once: the robot was left closed, not open
     with Robot.connect(_url(emu, link), timeout=5.0) as again:
         assert again.connected
-    assert time.monotonic() - t1 < 1.5
+        c = again.counters()
+        assert c["sync_attempts"] == 1 and c["no_reply"] == 0 and c["already_open"] == 0, c
 
 
 def test_states_callbacks_and_thread_safe_commands(emu: Emulator) -> None:

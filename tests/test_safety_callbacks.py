@@ -31,12 +31,15 @@ def emu(tmp_path: Path) -> Iterator[Emulator]:
 def test_a_blocking_state_callback_delays_neither_the_command_timeout_nor_the_link(
         emu: Emulator, link: str, caplog: pytest.LogCaptureFixture) -> None:
     block = threading.Event()
+    blocked = threading.Event()  # set while the callback is stuck
     events: list[Event] = []
 
     def slow(_: object) -> None:
         if block.is_set():
             block.clear()
+            blocked.set()
             time.sleep(2.5)  # a controller step stuck on a lock, a network call, a disk
+            blocked.clear()
 
     fw = emu.firmware
     with caplog.at_level(logging.WARNING, logger="p3dx.driver"), \
@@ -50,7 +53,10 @@ def test_a_blocking_state_callback_delays_neither_the_command_timeout_nor_the_li
         assert _until(lambda: fw.targets != (0.0, 0.0), 0.5)
         assert _until(lambda: fw.targets == (0.0, 0.0), 2.0)
         stopped_after = time.monotonic() - t0
-        assert 0.5 <= stopped_after <= 0.8, f"VEL 0 after {stopped_after:.2f} s"
+        # the driver's own timer stopped the robot while the callback was still stuck: it did
+        # not wait for it (checked by order, not by a wall-clock bound a loaded machine misses)
+        assert blocked.is_set(), f"VEL 0 only after the callback returned ({stopped_after:.2f} s)"
+        assert stopped_after >= 0.5, f"VEL 0 after {stopped_after:.2f} s"
         # while the callback still blocks: states keep arriving, the link stays up
         seq = robot.wait_state(timeout=0.5).seq
         assert robot.wait_state(timeout=0.5, newer_than=seq).seq > seq

@@ -8,7 +8,7 @@ never a traceback; nothing starts.
 
 from __future__ import annotations
 
-import time
+import tracemalloc
 from pathlib import Path
 
 import pytest
@@ -64,10 +64,15 @@ def _one_line_error(capsys: pytest.CaptureFixture[str], rc: int, path: Path) -> 
 def test_hostile_mission_run(case: str, tmp_path: Path,
                              capsys: pytest.CaptureFixture[str]) -> None:
     path = _write(tmp_path, "m.yaml", HOSTILE[case])
-    t = time.monotonic()
-    rc = cli.main(["run", str(path), "--duration", "1"])
+    tracemalloc.start()
+    try:
+        rc = cli.main(["run", str(path), "--duration", "1"])
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
     _one_line_error(capsys, rc, path)
-    assert time.monotonic() - t < 2.0
+    # refused before anything expands: memory, not time (a loaded machine is slow, not big)
+    assert peak < 20 * 1024 * 1024, peak
 
 
 @pytest.mark.parametrize("case", ["huge integer", "deep nesting", "alias bomb", "binary"])
@@ -128,10 +133,14 @@ def test_an_oversized_file_is_refused_before_it_is_parsed(tmp_path: Path) -> Non
         f.write("junk:\n")
         row = "  - [1.0, 2.0]\n"
         f.write(row * (50 * 1024 * 1024 // len(row)))
-    t = time.monotonic()
-    with pytest.raises(MissionError, match=r"big\.yaml: the mission file is larger than"):
-        load_mission(path)
-    assert time.monotonic() - t < 0.5
+    tracemalloc.start()
+    try:
+        with pytest.raises(MissionError, match=r"big\.yaml: the mission file is larger than"):
+            load_mission(path)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert peak < 5 * 1024 * 1024, peak  # refused without reading the 50 MB
     assert path.stat().st_size > MAX_FILE_BYTES
 
 
