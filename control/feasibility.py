@@ -35,6 +35,7 @@ from numpy.typing import NDArray
 from .metrics import HOLD_MIN_SAMPLES, _hold_blocks
 from .mission_control import MissionController
 from .mission_spec import Mission, turn_rate_bound_dps
+from .posture import POSTURE_T0_MAX_S, POSTURE_TOLERANCE_RAD, STOP_ONLY_S, posture_time  # noqa: F401
 
 FloatArray = NDArray[np.float64]
 
@@ -102,8 +103,12 @@ class Violation:
     needed: float
     limit: float
     unit: str
+    #: what the limit is, where the quantity alone does not say
+    why: str = ""
 
     def message(self) -> str:
+        if self.why:
+            return f"{self.robot} at t = {self.t_s:.1f} s: {self.why}"
         if self.quantity.startswith("stop"):
             return (f"{self.robot} at t = {self.t_s:.1f} s: the reference stops for "
                     f"{self.limit:.3g} s; the leader needs {self.needed:.3g} s to reach the "
@@ -127,6 +132,7 @@ QUANTITIES: tuple[tuple[str, str, str], ...] = (
     ("distance", "distance to the nearest robot", "m"),
     ("stop", "stop to reach its pose in", "s"),
     ("start_gap", "gap from its start to its place at t = 0", "m"),
+    ("period", "controlled point's speed for the control period", "m/s"),
 )
 
 #: A robot's place at t = 0 may be this far from where it starts (m): the robots converge
@@ -134,31 +140,13 @@ QUANTITIES: tuple[tuple[str, str, str], ...] = (
 #: starts farther away is a mistake (or a reference that is not what was meant), refused.
 MAX_START_GAP_M = 5.0
 
-#: The leader's manoeuvre to a pose at a stop (control/posture.py, via the goal: drive on by a,
-#: turn, back off by a, each ending on a proportional approach) takes about this long (s) plus
-#: POSTURE_TURN_FACTOR times the turn at the rate bound; measured from 2 to 180 degrees with
-#: the plant of eq. (1), theta 20 % off and the feedforward law's 70 deg/s: 4.3-7.7 s. The
-#: emulator's latency and wheel noise add to that (found by the generalisation test: a 60 deg
-#: corner in a 5.9 s stop, 5.7 s by the earlier 4.5 s base, ended 67 mm off with --robust).
-POSTURE_BASE_S = 5.0
-POSTURE_TURN_FACTOR = 1.4
-#: A heading change this small (rad) is turned on the spot, without the manoeuvre: the
-#: posture's own tolerance.
-POSTURE_TOLERANCE_RAD = math.radians(0.5)
-#: Without a heading change the robots only stop, the firmware ramping their speeds down: a
-#: stop from 0.31 m/s left the followers 65 mm past their places after 0.3 s, 4.9 mm after
-#: 1.1 s, under 2 mm after 1.3 s (measured; found by the generalisation test: a 0.9 s stop
-#: at the end of a mission, 21 mm).
-STOP_ONLY_S = 1.5
-
-
-def posture_time(delta: float, w_max: float) -> float:
-    """Seconds the leader needs at a stop to turn its heading by ``delta`` (rad) with its
-    point back on the goal, turning at ``w_max`` (rad/s)."""
-    delta = abs(delta)
-    if delta <= POSTURE_TOLERANCE_RAD:
-        return STOP_ONLY_S
-    return POSTURE_BASE_S + POSTURE_TURN_FACTOR * delta / w_max
+#: The heading's loop gain per sample, v T0 / a, that a reference may need: the velocity map
+#: turns a robot toward its point's direction of motion by that share of the angle between
+#: them each sample. Measured on the bundled missions and generated ones at periods of
+#: 0.2-0.5 s (README "Missions"): past it the headings ring under --robust (sim-eight at
+#: 0.5 s, 0.75 per sample: 59 mm; at 0.4 s, 0.6: 33 mm; sim-circle at 0.5 s, 0.66: 17 mm).
+#: At 0.1 s it allows 1 m/s, more than the forward-speed margin of a P3-DX.
+HEADING_GAIN_PER_SAMPLE = 0.5
 
 
 @dataclass
@@ -206,6 +194,12 @@ def _limit_of(q: str, lim: RobotLimits) -> float:
         "rot_accel": lim.rot_accel,
         "distance": 2.0 * lim.radius - DISTANCE_TOLERANCE_M,
     }[q]
+
+
+def period_speed_limit(lim: RobotLimits, t0: float) -> float:
+    """The controlled point's speed the control period ``t0`` can steer (m/s):
+    HEADING_GAIN_PER_SAMPLE a / t0."""
+    return HEADING_GAIN_PER_SAMPLE * lim.a / t0
 
 
 def _rate(x: FloatArray, t0: float) -> FloatArray:
@@ -309,14 +303,21 @@ def check_mission(mission: Mission, limits: list[RobotLimits]) -> Feasibility:
         if b_k - a_k < HOLD_MIN_SAMPLES or a_k == 0:
             continue
         delta = math.remainder(float(ref_psi[b_k - 1] - psi[a_k, 0]), 2 * math.pi)
-        need = posture_time(delta, limits[0].w_max)
+        need = posture_time(delta, limits[0].w_max, t0)
         # as a run records it: its samples are k * t0 for k below duration / t0
         lasts = (min(b_k, steps) - a_k) * t0
         if need - lasts > worst_stop[0] - worst_stop[2]:
             worst_stop = (need, float(ts[a_k]), lasts)
         if not need <= lasts:  # NaN: a need not computed is never within the limit
+            why = "" if math.isfinite(need) else (
+                f"the reference stops with a heading change of {math.degrees(abs(delta)):.1f} "
+                f"deg, which the leader reaches by a manoeuvre (control/posture.py) that does "
+                f"not settle within the hold targets at a control period of {t0:g} s (at most "
+                f"{POSTURE_T0_MAX_S:g} s; measured): shorten t0_s, or end the stop within "
+                f"{math.degrees(POSTURE_TOLERANCE_RAD):.1f} deg of the heading the leader "
+                "arrives with")
             result.violations.append(Violation(float(ts[a_k]), names[0], said["stop"], need,
-                                               lasts, "s"))
+                                               lasts, "s", why))
     units = {q: unit for q, _, unit in QUANTITIES}
     said = {q: text for q, text, _ in QUANTITIES}
     for i, name in enumerate(names):
@@ -328,6 +329,22 @@ def check_mission(mission: Mission, limits: list[RobotLimits]) -> Feasibility:
                                                MAX_START_GAP_M, "m"))
         for q in units:
             if q in ("stop", "start_gap"):  # the leader's, above; the start, just now
+                continue
+            if q == "period":
+                limit = period_speed_limit(limits[i], t0)
+                series = values["point_speed"][:, i]
+                worst = int(np.argmax(series))
+                result.peaks[name][q] = (float(series[worst]), float(ts[worst]), limit)
+                bad = np.nonzero(~(series <= limit))[0]  # NaN counts as exceeding
+                if bad.size:
+                    v = float(series[bad[0]])
+                    why = (f"needs a controlled point's speed of {v:.3g} m/s; at a control "
+                           f"period of {t0:g} s the heading's loop would turn "
+                           f"v t0 / a = {v * t0 / limits[i].a:.2f} of its error a sample, "
+                           f"stable to {HEADING_GAIN_PER_SAMPLE:g} (the speed at most "
+                           f"{limit:.3g} m/s): shorten t0_s or slow the mission")
+                    result.violations.append(Violation(float(ts[bad[0]]), name, said[q], v,
+                                                       limit, units[q], why))
                 continue
             limit = _limit_of(q, limits[i])
             series = gap[:, i] if q == "distance" else values[q][:, i]

@@ -18,7 +18,7 @@ from . import formation as F
 from .dynamic import dynamic_control, saturate
 from .latency import LatencyEstimator
 from .mission_spec import Mission, turn_rate_bound_dps
-from .posture import PostureController
+from .posture import PostureController, manoeuvre_time
 
 FloatArray = NDArray[np.float64]
 
@@ -44,8 +44,40 @@ FEEDFORWARD_FAR_M = 0.1
 #: stable with a sample of latency and theta 25 % off (z^3 - z^2 + 0.3 * 1.25 has its roots
 #: within 0.87); the plain map's |eta| T0 / a passes it above 0.6 m/s.
 HEADING_LOOP_GAIN_MAX = 0.3
+#: ... held as a rate (1/s): HEADING_LOOP_GAIN_MAX at T0 = 0.1 s, and at any period the
+#: bound engages above the same 0.6 m/s. Held per sample it engaged at 0.12 m/s at
+#: T0 = 0.5 s, and the map's point no longer went where eta asked: sim-eight at t0_s 0.3,
+#: 16 mm; at 0.5 s, 131 mm (a limit cycle of the leader's heading; as a rate 2.7, 7.7 mm).
+#: Faster missions at long periods are refused by `p3dx check` (control/feasibility.py,
+#: HEADING_GAIN_PER_SAMPLE).
+HEADING_RATE_MAX = HEADING_LOOP_GAIN_MAX / 0.1
 #: The `paper` law's command bound when the mission sets none (m/s).
 PAPER_LAW_V_MAX_MPS = 0.75
+
+
+#: The inner loops' poles per sample, x = theta4 T0 / theta1 (forward) and theta6 T0 / theta2
+#: (rotation): the robot keeps e^-x of its speed from one sample to the next. Below
+#: POLE_MIN, eq. (23)'s ku (kw) is scaled down by x / POLE_MIN: with --robust's sample of
+#: latency and theta 20 % off, 0.8 rang below it (measured: theta2 2x the paper's, x = 0.22,
+#: exp-line and sim-eight 45-56 mm at kw 0.8, 4-5 mm at 0.6; theta2 1.5x, x = 0.30, 4 mm at
+#: 0.8; theta1 2x, x = 0.21, exp-fixed-point's hold 224 mm at ku 0.8, 2 mm at 0.6). The
+#: paper's theta at T0 = 0.1 s has x = 0.41 and 0.45: its gains are the mission's.
+POLE_MIN = 0.3
+
+
+def loop_gains(ku: float, kw: float, theta: FloatArray, t0: float
+               ) -> tuple[FloatArray, FloatArray]:
+    """eq. (23)'s ku, kw per robot for the robots' ``theta`` ``(N, 6)`` at the period ``t0``:
+    each scaled by ``x / POLE_MIN`` where its loop's pole per sample x is below POLE_MIN."""
+    th = np.atleast_2d(np.asarray(theta, float))
+
+    def scale(gain: float, damping: FloatArray, inertia: FloatArray) -> FloatArray:
+        with np.errstate(divide="ignore", invalid="ignore"):
+            x = damping * t0 / inertia
+        x = np.where(np.isfinite(x) & (x > 0), x, POLE_MIN)
+        return gain * np.minimum(1.0, x / POLE_MIN)
+
+    return scale(ku, th[:, 3], th[:, 0]), scale(kw, th[:, 5], th[:, 1])
 
 
 @dataclass
@@ -86,6 +118,8 @@ class MissionController:
         self.v_max = np.minimum(np.asarray(v_max, float), v_cap)
         self.w_max = np.minimum(np.asarray(w_max, float), math.radians(turn_rate_bound_dps(c)))
         self.kx, self.ky, self.ku, self.kw = c.kx, c.ky, c.ku, c.kw
+        if c.law == "feedforward":
+            self.ku, self.kw = loop_gains(c.ku, c.kw, self.theta, mission.t0_s)
         self.law = c.law
         self._posture: PostureController | None = None
         self._posture_goal: tuple[float, float, float] | None = None
@@ -265,15 +299,15 @@ class MissionController:
         # The heading's own loop: the velocity map turns the robot toward eta's direction at
         # |eta| T0 / a of the angle a sample (0.5 at 1 m/s), which with a sample of latency and
         # a robot 20 % off its theta is past its margin (x225's outer robot at 0.8-1 m/s on an
-        # arc: a limit cycle of 180-330 mm at the firmware's ramp). Beyond
-        # HEADING_LOOP_GAIN_MAX the map's departure from the plan's turn rate (the rate of its
-        # direction of motion) is scaled down to that gain; at the plan's steady state the two
+        # arc: a limit cycle of 180-330 mm at the firmware's ramp). Beyond HEADING_RATE_MAX
+        # (per second) the map's departure from the plan's turn rate (the rate of its
+        # direction of motion) is scaled down to that rate; at the plan's steady state the two
         # agree and nothing changes.
         c0, c1 = nxt - here, after - nxt
         turn = np.arctan2(c0[:, 0] * c1[:, 1] - c0[:, 1] * c1[:, 0],
                           c0[:, 0] * c1[:, 0] + c0[:, 1] * c1[:, 1]) / t0
         speed = np.hypot(eta[:, 0], eta[:, 1])
-        share = np.minimum(1.0, HEADING_LOOP_GAIN_MAX * self.a / (t0 * np.maximum(speed, 1e-9)))
+        share = np.minimum(1.0, HEADING_RATE_MAX * self.a / np.maximum(speed, 1e-9))
         wd = turn + share * (wd - turn)
         bounds = self._phase_bounds
         if np.any((bounds > t) & (bounds <= t + 2 * t0)):
@@ -317,18 +351,29 @@ class MissionController:
             ud, wd = self._over_the_sample(eta, s, ud, wd, here, nxt, t)
         mode = "track"
         goal = self._goal(k + 1 + math.ceil(delay))
-        if goal is not None:
-            if self._posture is None or self._posture_goal != goal:
-                # Turns at the controller's turn-rate bound (the robot's, or below it).
-                self._posture = PostureController(goal, self.a[0], v_max=0.3,
-                                                  w_max=float(self.w_max[0]))
-                self._posture_goal = goal
+        if goal is not None and self._posture_goal != goal:
+            # A new stop: the leader turns to the stop's heading by the manoeuvre where the
+            # stop leaves it the time (manoeuvre_time), and otherwise only stops, its point
+            # held on the goal by the formation law: arriving after an arc within the hold's
+            # 2 deg (atan(a / R) off the path's heading), that meets the target, where a
+            # manoeuvre cut off by the stop's end leaves the leader far off the goal (issue
+            # 20: 171-199 mm after tails of 1.5-2.6 s). The manoeuvre turns at the
+            # controller's turn-rate bound, its gains per sample those of T0 = 0.1 s
+            # (k T0 = 0.2, 0.25: its loops are well damped with a sample of latency at those).
+            self._posture_goal = goal
+            off = abs(math.remainder(goal[2] - float(s[0, 2]), 2 * math.pi))
+            left = ((self._stop[1] - k) * t0) if self._stop is not None else math.inf
+            plain = manoeuvre_time(off, float(self.w_max[0]), t0) > left
+            self._posture = None if plain else PostureController(
+                goal, self.a[0], v_max=0.3, w_max=float(self.w_max[0]),
+                k_pos=min(2.0, 0.2 / t0), k_psi=min(2.5, 0.25 / t0))
+        if goal is None:
+            self._posture = None
+            self._posture_goal = None
+        elif self._posture is not None:
             cmd = self._posture.step(s[0])
             ud[0], wd[0] = float(np.ravel(cmd.ud)[0]), float(np.ravel(cmd.wd)[0])
             mode = "posture"
-        else:
-            self._posture = None
-            self._posture_goal = None
         du = dw = 0.0
         if self.latency is not None:
             du, dw = self.latency.disturbance[:, 0], self.latency.disturbance[:, 1]

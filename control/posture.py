@@ -32,6 +32,7 @@ clock, no I/O; the only state is the phase of each robot. Vectorised over N robo
 from __future__ import annotations
 
 import enum
+import math
 from typing import NamedTuple
 
 import numpy as np
@@ -40,6 +41,54 @@ from numpy.typing import ArrayLike, NDArray
 from .model import wrap_angle
 
 FloatArray = NDArray[np.float64]
+
+
+#: The leader's manoeuvre to a pose at a stop (control/posture.py, via the goal: drive on by a,
+#: turn, back off by a, each ending on a proportional approach) takes about this long (s) plus
+#: POSTURE_TURN_FACTOR times the turn at the rate bound at T0 = 0.1 s; measured from 2 to
+#: 180 degrees with the plant of eq. (1), theta 20 % off and the feedforward law's 70 deg/s:
+#: 4.3-7.7 s. The emulator's latency and wheel noise add to that (found by the generalisation
+#: test: a 60 deg corner in a 5.9 s stop, 5.7 s by the earlier 4.5 s base, ended 67 mm off
+#: with --robust). The manoeuvre's gains are per sample (control/mission_control.py), so at a
+#: longer period it takes proportionally longer: measured with --robust at 0.2 s, 6.6-13.4 s
+#: (2, 10, 90 deg; the rule 10.4-13.6), at 0.3 s 11.5-22.3 s (2-180 deg; the rule 15.2-25.8).
+POSTURE_BASE_S = 5.0
+POSTURE_TURN_FACTOR = 1.4
+#: The period the manoeuvre's times were measured at (s), and the longest at which it settles
+#: within the hold targets with --robust's sample of latency: at 0.4 s it took 24-36 s, at
+#: 0.5 s it did not settle in 40 s (measured). Above it a stop that needs the manoeuvre is
+#: refused.
+POSTURE_T0_S = 0.1
+POSTURE_T0_MAX_S = 0.3
+#: A heading change this small (rad) needs no manoeuvre: the leader only stops
+#: (control/mission_control.py, ARRIVAL_HEADING_TOL_RAD = 2 deg, the hold's target), here with
+#: 0.1 deg to spare for the plan's heading against the robot's.
+POSTURE_TOLERANCE_RAD = math.radians(1.9)
+#: Without a heading change the robots only stop, the firmware ramping their speeds down: a
+#: stop from 0.31 m/s left the followers 65 mm past their places after 0.3 s, 4.9 mm after
+#: 1.1 s, under 2 mm after 1.3 s (measured; found by the generalisation test: a 0.9 s stop
+#: at the end of a mission, 21 mm). The formation law's gains are per sample, so this scales
+#: with the period as well (0.3 s: 2.2 s, 0.5 s: 4.5 s; measured from 0.3 m/s).
+STOP_ONLY_S = 1.5
+
+
+def manoeuvre_time(delta: float, w_max: float, t0: float = POSTURE_T0_S) -> float:
+    """Seconds the manoeuvre takes to turn the leader's heading by ``delta`` (rad) at a stop,
+    its point back on the goal, turning at ``w_max`` (rad/s), at the control period ``t0``
+    (s): infinite above POSTURE_T0_MAX_S, where it does not settle."""
+    if t0 > POSTURE_T0_MAX_S + 1e-9:
+        return math.inf
+    scale = max(1.0, t0 / POSTURE_T0_S)
+    return (POSTURE_BASE_S + POSTURE_TURN_FACTOR * abs(delta) / w_max) * scale
+
+
+def posture_time(delta: float, w_max: float, t0: float = POSTURE_T0_S) -> float:
+    """Seconds the leader needs at a stop to end it on the stop's pose, arriving ``delta``
+    (rad) off its heading: within POSTURE_TOLERANCE_RAD only the stop itself (the hold's
+    heading target is met without turning), else :func:`manoeuvre_time`."""
+    if abs(delta) <= POSTURE_TOLERANCE_RAD:
+        return STOP_ONLY_S * max(1.0, t0 / POSTURE_T0_S)
+    return manoeuvre_time(delta, w_max, t0)
 
 
 class Phase(enum.IntEnum):

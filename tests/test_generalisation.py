@@ -38,6 +38,9 @@ from p3dx.tools.check import feasibility
 EXPLORE = os.environ.get("P3DX_HYPOTHESIS_EXPLORE") == "1"
 EXAMPLES = int(os.environ.get("P3DX_GENERALISATION_EXAMPLES", "200" if EXPLORE else "3"))
 LOG = os.environ.get("P3DX_GENERALISATION_LOG")
+#: With a log, run the missions check refuses as well (as `p3dx run --force` would) and log
+#: whether they would have met the targets: a refusal is right only if the run would miss.
+FORCE = os.environ.get("P3DX_GENERALISATION_FORCE") == "1"
 
 #: The first event comes no earlier than this (s), so that convergence from the start is
 #: measured (t_converge_s looks before the first event) and the start-up has its 15 s.
@@ -121,9 +124,15 @@ def _shape(draw: Any, n: int) -> dict[str, Any]:
                                      for _ in range(n - 1)]}}
 
 
+#: Control periods a lab may choose (the format takes any multiple of the 0.1 s SIP cycle);
+#: half the missions keep the default.
+PERIODS = [0.1, 0.1, 0.1, 0.2, 0.3, 0.4, 0.5]
+
+
 @st.composite
 def missions(draw: Any) -> dict[str, Any]:
     n = draw(st.integers(2, 8))
+    t0 = draw(st.sampled_from(PERIODS))
     speed = _r(draw, 0.1, 0.45)
     heading = _r(draw, -180, 180, 0)
     start = {"x_m": 0.0, "y_m": 0.0, "heading_deg": heading}
@@ -146,6 +155,8 @@ def missions(draw: Any) -> dict[str, Any]:
                           "blend_s": _r(draw, 2.0, 6.0, 1)})
     data = _skeleton(n, start, segments, duration)
     data["formation"] = formation
+    if t0 != 0.1:
+        data["t0_s"] = t0
     # Robots start up to 2.5 m off their places at t = 0, facing anywhere.
     places = _places_at_start(data)
     for i, robot in enumerate(data["robots"]):
@@ -195,17 +206,22 @@ def _run(data: dict[str, Any], robust: bool) -> dict[str, Any]:
                                 "n": mission.n_robots}) + "\n")
     from hypothesis.control import currently_in_test_context
 
+    if not verdict.ok and LOG and FORCE:
+        forced = _metrics(mission, robust)
+        with open(LOG, "a") as f:
+            f.write(json.dumps({"refused": True, "robust": robust, "n": mission.n_robots,
+                                "t0_s": mission.t0_s, "forced_failures": _failures(forced, robust),
+                                "why": sorted({v.quantity for v in verdict.violations}),
+                                "mission": data}) + "\n")
     if currently_in_test_context():
         assume(verdict.ok)
     else:
         assert verdict.ok, verdict.message("generated.yaml")
-    args = argparse.Namespace(mission=None, robot=[], realtime=False, log=None, plot=None,
-                              json=True, law=None, robust=robust, duration=None, params=None)
-    result, _ = run_tool.execute(mission, args, progress=False)
-    m = mission_metrics(mission, result.record, result.names)
+    m = _metrics(mission, robust)
     if LOG:
         with open(LOG, "a") as f:
             f.write(json.dumps({"ran": True, "robust": robust, "n": mission.n_robots,
+                                "t0_s": mission.t0_s,
                                 "ss_max_mm": m["ss_max_mm"], "hold_max_mm": m["hold_max_mm"],
                                 "hold_heading_max_deg": m["hold_heading_max_deg"],
                                 "t_converge_s": m["t_converge_s"],
@@ -213,6 +229,13 @@ def _run(data: dict[str, Any], robust: bool) -> dict[str, Any]:
     _note(json.dumps({k: m[k] for k in ("ss_max_mm", "hold_max_mm", "hold_heading_max_deg",
                                        "t_converge_s", "worst_interval")}))
     return m
+
+
+def _metrics(mission: Any, robust: bool, params: str | None = None) -> dict[str, Any]:
+    args = argparse.Namespace(mission=None, robot=[], realtime=False, log=None, plot=None,
+                              json=True, law=None, robust=robust, duration=None, params=params)
+    result, _ = run_tool.execute(mission, args, progress=False)
+    return mission_metrics(mission, result.record, result.names)
 
 
 def _fails(m: dict[str, Any], robust: bool) -> bool:
@@ -379,3 +402,86 @@ def test_the_cases_found_meet_the_targets(name: str, robust: bool) -> None:
 def test_the_cases_found_infeasible_are_refused(name: str) -> None:
     verdict = feasibility(parse_mission(_case(name), name), None)
     assert not verdict.ok, name
+
+
+# ---------------------------------------------------------------------------------------------
+# Issue 20: missions a lab writes, round 3
+
+
+def _bundled(name: str) -> dict[str, Any]:
+    from p3dx.paths import fixture
+
+    path = fixture("missions", f"{name}.yaml")
+    return safe_yaml.load(Path(path).read_text(), str(path))
+
+
+def test_a_longer_control_period_meets_the_targets() -> None:
+    # Issue 20: sim-eight at t0_s 0.3 was accepted and missed (16.3 mm nominal, 30 robust; the
+    # heading loop's bound, then per sample, held the headings back into a limit cycle).
+    data = {**_bundled("sim-eight"), "t0_s": 0.3}
+    for robust in (False, True):
+        m = _run(data, robust=robust)
+        assert not _failures(m, robust), (robust, _failures(m, robust), m)
+
+
+def test_a_control_period_too_long_for_the_mission_is_refused_with_the_reason() -> None:
+    # Issue 20: sim-circle at t0_s 0.5 was accepted (74 mm nominal).
+    mission = parse_mission({**_bundled("sim-circle"), "t0_s": 0.5}, "circle.yaml")
+    verdict = feasibility(mission, None)
+    assert not verdict.ok
+    text = verdict.message("circle.yaml")
+    assert "control period of 0.5 s" in text and "shorten t0_s" in text, text
+
+
+def test_a_stop_needing_the_manoeuvre_at_a_long_period_is_refused() -> None:
+    mission = parse_mission({**_bundled("exp-fixed-point"), "t0_s": 0.5}, "fp.yaml")
+    text = feasibility(mission, None).message("fp.yaml")
+    assert "does not settle" in text, text
+
+
+def _scaled_params(tmp: Path, theta1: float, theta2: float) -> str:
+    from p3dx.paths import fixture
+
+    text = Path(fixture("params", "p3dx-sh.yaml")).read_text()
+    text = text.replace("  - 0.24089  # theta1", f"  - {0.24089 * theta1:.6g}  # theta1")
+    text = text.replace("  - 0.2424  # theta2", f"  - {0.2424 * theta2:.6g}  # theta2")
+    path = tmp / f"heavy-{theta1:g}-{theta2:g}.yaml"
+    path.write_text(text)
+    return str(path)
+
+
+@pytest.mark.parametrize(("mission", "theta1", "theta2"), [
+    ("exp-line", 1.0, 2.0), ("exp-fixed-point", 2.0, 0.5)])
+def test_heavier_robots_meet_the_robust_target(tmp_path: Path, mission: str, theta1: float,
+                                               theta2: float) -> None:
+    # Issue 20: theta from the robots' own params, 0.5x-2x the paper's theta1, theta2, with
+    # --robust's 20 % on top. exp-line with theta2 2x: 45 mm (the turn rates ringing at
+    # kw 0.8); exp-fixed-point with theta1 2x, theta2 0.5x: its hold 224 mm (ku 0.8). eq. (23)'s
+    # gains now follow the loops' poles per sample (control/mission_control.py, loop_gains).
+    from p3dx.params import load_params
+
+    path = _scaled_params(tmp_path, theta1, theta2)
+    m_spec = parse_mission(_bundled(mission), f"{mission}.yaml")
+    assert feasibility(m_spec, load_params(path)).ok
+    m = _metrics(m_spec, robust=True, params=path)
+    assert not _failures(m, robust=True), (_failures(m, robust=True), m)
+
+
+#: Issue 20: a line into an arc, the mission ending 2.5 s after the arc: the leader arrives
+#: atan(a / R) = 1.9 deg off the final heading, within the hold's 2 deg. It started the
+#: turn-drive-turn manoeuvre and ended 171-199 mm off; and check asked for a 5 s tail.
+ARC_TAIL = {
+    "name": "arc-tail", "duration_s": 35.0,
+    "robots": _robots([(0.0, 0.0, 0), (-1.0, 0.0, 0)]),
+    "reference": {"start": {"x_m": 0.0, "y_m": 0.0, "heading_deg": 0},
+                  "segments": [{"line": {"speed_mps": 0.3, "duration_s": 16}},
+                               {"circle": {"radius_m": 6.0, "speed_mps": 0.3, "turns": 0.13,
+                                           "direction": "ccw"}}]},
+    "formation": [{"t_s": 0, "shape": {"column": {"spacing_m": 1.0}}}],
+}
+
+
+def test_an_arrival_after_an_arc_within_the_hold_target_only_stops() -> None:
+    m = _run(ARC_TAIL, robust=False)
+    assert m["hold_max_mm"] is not None
+    assert not _failures(m, robust=False), (_failures(m, robust=False), m)
