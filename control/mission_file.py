@@ -210,6 +210,30 @@ def _maybe_xy(f: _Fields, key: str) -> tuple[float, float] | None:
     return xy
 
 
+#: How far a first polyline's first point may lie from reference.start (m): rounding only.
+POLYLINE_START_TOLERANCE_M = 0.01
+
+
+def _polyline_from_start(where: str, item: Any, start: tuple[float, float],
+                         source: str) -> None:
+    """A polyline starts at its first point: as the first segment, a first point away from
+    reference.start would replace it silently (issue 20), so it is refused."""
+    if not isinstance(item, dict) or set(item) != {"polyline"}:
+        return
+    body = item["polyline"]
+    points = body.get("points_m") if isinstance(body, dict) else None
+    if not isinstance(points, list) or not points or not isinstance(points[0], list) \
+            or len(points[0]) != 2 or not all(isinstance(v, (int, float)) for v in points[0]):
+        return  # _segment says what is wrong with it
+    x, y = (float(v) for v in points[0])
+    if math.isfinite(x) and math.isfinite(y) and \
+            math.hypot(x - start[0], y - start[1]) > POLYLINE_START_TOLERANCE_M:
+        raise MissionError(
+            f"{source}: {where}.polyline.points_m[0]: expected the reference's start "
+            f"[{start[0]:g}, {start[1]:g}] (a polyline starts at its first point; as the first "
+            f"segment it would replace reference.start), got {quote(points[0])}")
+
+
 def _segment(where: str, item: Any, source: str) -> list[T.Segment]:
     if not isinstance(item, dict) or len(item) != 1:
         raise MissionError(
@@ -361,6 +385,8 @@ def parse_mission(data: Any, source: str = "<mission>") -> Mission:
     rstart.done()
     segments: list[T.Segment] = []
     for where, item in ref.items("segments", MAX_SEGMENTS):
+        if not segments:
+            _polyline_from_start(where, item, start, source)
         segments += _segment(where, item, source)
         if len(segments) > MAX_SEGMENTS:
             ref.fail("segments", f"expected at most {MAX_SEGMENTS} segments (a polyline "

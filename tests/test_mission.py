@@ -110,6 +110,10 @@ def test_steady_windows_run_between_transitions() -> None:
         (lambda d: d.__setitem__("robots", d["robots"][:1]), ["robots", "at least 2"]),
         (lambda d: d.__setitem__("emulator", {"theta_scale": [[1, 1]]}),
          ["emulator.theta_scale[0]", "6 factors"]),
+        # Issue 20: a first polyline's first point silently replaced reference.start.
+        (lambda d: d["reference"].__setitem__("segments", [{"polyline": {
+            "points_m": [[2.0, 1.0], [6.0, 1.0]], "speed_mps": 0.3}}]),
+         ["segments[0].polyline.points_m[0]", "reference's start", "[2.0, 1.0]"]),
     ],
 )
 def test_each_mistake_gets_one_clear_message(edit, words) -> None:
