@@ -374,8 +374,6 @@ def parse_mission(data: Any, source: str = "<mission>") -> Mission:
     names = [r.name for r in robots]
     if len(set(names)) != len(names):
         top.fail("robots", f"robot names must be unique, got {quote(names)}")
-    if len(robots) < 2:
-        top.fail("robots", "a formation needs at least 2 robots (leader first)")
     n = len(robots)
 
     ref = top.sub("reference")
@@ -399,7 +397,13 @@ def parse_mission(data: Any, source: str = "<mission>") -> Mission:
     _check_reach(reference, duration, source)
 
     changes = []
-    for where, item in top.items("formation", MAX_FORMATION_CHANGES):
+    if n == 1:
+        # One robot tracks the reference alone (its controlled point on it, the dynamic
+        # controller as in a formation): no followers, no schedule.
+        if "formation" in top.data:
+            top.fail("formation", "a mission of one robot has no formation: leave it out")
+        changes.append(FormationChange(0.0, F.Shape(np.zeros(0), np.zeros(0)), 0.0))
+    for where, item in (top.items("formation", MAX_FORMATION_CHANGES) if n > 1 else []):
         c = _Fields(item, where, source)
         t_s = c.number("t_s", lo=0)
         try:

@@ -131,7 +131,7 @@ PERIODS = [0.1, 0.1, 0.1, 0.2, 0.3, 0.4, 0.5]
 
 @st.composite
 def missions(draw: Any) -> dict[str, Any]:
-    n = draw(st.integers(2, 8))
+    n = draw(st.integers(1, 8))
     t0 = draw(st.sampled_from(PERIODS))
     speed = _r(draw, 0.1, 0.45)
     heading = _r(draw, -180, 180, 0)
@@ -145,16 +145,17 @@ def missions(draw: Any) -> dict[str, Any]:
         ref = parse_mission(_skeleton(n, start, segments, 1.0)).reference
         end, total = ref.end_pose, ref.duration
     duration = round(min(total + _r(draw, 0.0, 6.0, 1), 60.0), 1)
-    formation = [{"t_s": 0, "shape": _shape(draw, n)}]
+    formation = [{"t_s": 0, "shape": _shape(draw, n)}] if n > 1 else []
     t = FIRST_EVENT_S
-    while draw(st.booleans()) and len(formation) < 4:
+    while n > 1 and draw(st.booleans()) and len(formation) < 4:
         t = round(t + _r(draw, 0.0 if len(formation) == 1 else 8.0, 14.0, 1), 1)
         if t >= duration - 4:
             break
         formation.append({"t_s": t, "shape": _shape(draw, n),
                           "blend_s": _r(draw, 2.0, 6.0, 1)})
     data = _skeleton(n, start, segments, duration)
-    data["formation"] = formation
+    if formation:
+        data["formation"] = formation
     if t0 != 0.1:
         data["t0_s"] = t0
     # Robots start up to 2.5 m off their places at t = 0, facing anywhere.
@@ -170,11 +171,13 @@ def missions(draw: Any) -> dict[str, Any]:
 
 def _skeleton(n: int, start: dict[str, Any], segments: list[dict[str, Any]],
               duration: float) -> dict[str, Any]:
-    return {"name": "generated", "duration_s": max(duration, 1.0),
+    data = {"name": "generated", "duration_s": max(duration, 1.0),
             "robots": [{"name": f"r{i + 1}", "start": {"x_m": 0.0, "y_m": float(i)}}
                        for i in range(n)],
-            "reference": {"start": start, "segments": segments},
-            "formation": [{"t_s": 0, "shape": {"column": {"spacing_m": 1.0}}}]}
+            "reference": {"start": start, "segments": segments}}
+    if n > 1:  # one robot has no formation
+        data["formation"] = [{"t_s": 0, "shape": {"column": {"spacing_m": 1.0}}}]
+    return data
 
 
 def _places_at_start(data: dict[str, Any]) -> np.ndarray:
@@ -479,6 +482,24 @@ ARC_TAIL = {
                                            "direction": "ccw"}}]},
     "formation": [{"t_s": 0, "shape": {"column": {"spacing_m": 1.0}}}],
 }
+
+
+#: Issue 20: a lab with one robot could not run any mission (at least 2 were required).
+ONE_ROBOT = {
+    "name": "one-robot", "duration_s": 60,
+    "robots": _robots([(-0.5, 0.5, 30)]),
+    "reference": {"start": {"x_m": 0.0, "y_m": 0.0, "heading_deg": 0},
+                  "segments": [{"line": {"speed_mps": 0.3, "duration_s": 20}},
+                               {"circle": {"radius_m": 3.0, "speed_mps": 0.3, "turns": 0.5}},
+                               {"hold": {"duration_s": 10, "heading_deg": 90}}]},
+}
+
+
+@pytest.mark.parametrize("robust", [False, True])
+def test_one_robot_tracks_the_reference(robust: bool) -> None:
+    m = _run(ONE_ROBOT, robust=robust)
+    assert m["ss_max_mm"] is not None and m["hold_max_mm"] is not None
+    assert not _failures(m, robust), (_failures(m, robust), m)
 
 
 def test_an_arrival_after_an_arc_within_the_hold_target_only_stops() -> None:

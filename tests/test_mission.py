@@ -107,7 +107,8 @@ def test_steady_windows_run_between_transitions() -> None:
          ["segments[0].line.speed_mps", ">= 0"]),
         (lambda d: d["controller"].__setitem__("law", "magic"), ["controller.law", "feedforward"]),
         (lambda d: d["controller"]["gains"].__setitem__("kx", 2), ["gains.kx", "<= 1"]),
-        (lambda d: d.__setitem__("robots", d["robots"][:1]), ["robots", "at least 2"]),
+        (lambda d: d.__setitem__("robots", d["robots"][:1]),
+         ["formation", "one robot has no formation"]),
         (lambda d: d.__setitem__("emulator", {"theta_scale": [[1, 1]]}),
          ["emulator.theta_scale[0]", "6 factors"]),
         # Issue 20: a first polyline's first point silently replaced reference.start.
