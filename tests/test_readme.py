@@ -20,9 +20,9 @@ except for these rules, which are all a README command may need to run on a lapt
    start confirmation); ``p3dx teleop`` gets a terminal on which a few keys are typed, then Esc.
 5. Programs that serve until stopped (``p3dx emulate``, ``daemon``, ``ros2``, or any command
    ending in ``&``) start in the background; the test waits until they are up (``emulate``
-   prints ``ready``, the others must still be running after 2 s), ``kill %N`` stops the N-th
-   of the block with SIGTERM, and those left at the block's end get SIGINT. Each must then
-   exit cleanly (status 0, or 128 + the signal) without a traceback.
+   prints ``ready``, ``ros2`` its "served as node" line, within 30 s; the others must still be
+   running after 2 s), ``kill %N`` stops the N-th of the block with SIGTERM, and those left
+   at the block's end get SIGINT. Each must then exit cleanly (status 0, or 128 + the signal) without a traceback.
 
 A command fails the test when it exits non-zero, prints a traceback, or takes more than 60 s.
 Sections other engineers add are picked up automatically, as they are written.
@@ -56,6 +56,10 @@ COMMAND_TIMEOUT_S = 60.0
 LOCKSTEP_DURATION_S = 15.0
 REALTIME_DURATION_S = 3.0
 SERVICES = ("p3dx emulate", "p3dx daemon", "p3dx ros2")
+#: what a service prints on stdout once it is up (emulate: its endpoints, then "ready")
+READY_MARKERS = {"p3dx emulate": (b"\nready\n",),
+                 "p3dx ros2": (b" served as node ", b'"ready": true')}
+SERVICE_UP_S = 30.0
 # This engineer's port range (24000-24999): the emulators' base ports are picked in it.
 PORT_RANGE = (24000, 24999)
 
@@ -257,10 +261,12 @@ class BlockRun:
         assert proc.stdout is not None
         fd = proc.stdout.fileno()
         seen = b""
-        emulator = "p3dx emulate" in ran
-        deadline = time.monotonic() + (20.0 if emulator else 2.0)
+        # A service that says when it is up is waited for until it says so (a loaded machine
+        # starts it slowly); the others must merely still run after 2 s.
+        markers = next((m for prog, m in READY_MARKERS.items() if prog in ran), ())
+        deadline = time.monotonic() + (SERVICE_UP_S if markers else 2.0)
         while time.monotonic() < deadline:
-            if emulator and b"\nready\n" in b"\n" + seen:
+            if any(m in b"\n" + seen for m in markers):
                 break
             if _readable(fd, 0.1):
                 chunk = os.read(fd, 65536)
@@ -271,8 +277,8 @@ class BlockRun:
                 self.fail(line, command, ran, f"exited with status {proc.returncode} before "
                           "it was up", (seen + log.read_bytes()).decode(errors="replace"))
         else:
-            if emulator:
-                self.fail(line, command, ran, "did not print 'ready' within 20 s",
+            if markers:
+                self.fail(line, command, ran, f"did not say it was up within {SERVICE_UP_S:g} s",
                           (seen + log.read_bytes()).decode(errors="replace"))
         with open(log, "ab") as out:
             out.write(seen)
