@@ -22,7 +22,8 @@ except for these rules, which are all a README command may need to run on a lapt
    ending in ``&``) start in the background; the test waits until they are up (``emulate``
    prints ``ready``, ``ros2`` its "served as node" line, within 30 s; the others must still be
    running after 2 s), ``kill %N`` stops the N-th of the block with SIGTERM, and those left
-   at the block's end get SIGINT. Each must then exit cleanly (status 0, or 128 + the signal) without a traceback.
+   at the block's end get SIGINT. Each must then exit cleanly (status 0, or 128 + the
+   signal) without a traceback.
 
 A command fails the test when it exits non-zero, prints a traceback, or takes more than 60 s.
 Sections other engineers add are picked up automatically, as they are written.
