@@ -353,6 +353,17 @@ def _check_reach(reference: T.Reference, duration: float, source: str) -> None:
                            f"y = {float(p.y[k]):.6g})")
 
 
+def _params_path(path: str | None, source: str) -> str | None:
+    """A robot's params file as the mission names it, relative to the mission file's folder
+    (to the working directory for a mission that is not a file)."""
+    if path is None:
+        return None
+    p = Path(path).expanduser()
+    if not p.is_absolute() and not source.startswith("<"):
+        p = Path(source).parent / p
+    return str(p)
+
+
 def parse_mission(data: Any, source: str = "<mission>") -> Mission:
     top = _Fields(data, "", source)
     name = top.text("name")
@@ -369,7 +380,9 @@ def parse_mission(data: Any, source: str = "<mission>") -> Mission:
     for where, item in top.items("robots", MAX_ROBOTS):
         r = _Fields(item, where, source)
         robots.append(RobotSpec(r.name("name"), _pose(r.sub("start")),
-                                r.text("url", None, longest=MAX_TEXT_CHARS)))
+                                r.text("url", None, longest=MAX_TEXT_CHARS),
+                                _params_path(r.text("params", None, longest=MAX_TEXT_CHARS),
+                                             source)))
         r.done()
     names = [r.name for r in robots]
     if len(set(names)) != len(names):

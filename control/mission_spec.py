@@ -57,6 +57,9 @@ class RobotSpec:
     name: str
     start: tuple[float, float, float]  # x_m, y_m, yaw_rad of the offset point, world frame
     url: str | None = None  # a real robot; None = emulated
+    #: the robot's own params file (its theta, limits, geometry), resolved against the
+    #: mission file's folder; None: the run's (--params, else the built-in P3-DX's)
+    params: str | None = None
 
 
 @dataclass(frozen=True)

@@ -231,3 +231,54 @@ def test_a_stop_shorter_than_the_robots_stopping_is_infeasible() -> None:
     assert short.violations[0].limit == pytest.approx(0.9)
     data["duration_s"] = 21.6
     assert verdict(data).ok
+
+
+# Issue 20: a heterogeneous fleet: each robot's own params file in the mission
+# (robots[i].params, relative to the mission file), used by check and by run.
+
+
+def _fleet_mission(tmp_path, r2_params: str | None) -> str:
+    data = yaml.safe_load(fixture("missions", "sim-line.yaml").read_text())
+    if r2_params is not None:
+        data["robots"][1]["params"] = r2_params
+    path = tmp_path / "fleet.yaml"
+    path.write_text(yaml.safe_dump(data))
+    return str(path)
+
+
+def _slow_params(tmp_path) -> str:
+    text = fixture("params", "p3dx-sh.yaml").read_text()
+    text = text.replace("trans_vel_max_mps: 1.2", "trans_vel_max_mps: 0.25")
+    text = text.replace("  - 0.2424  # theta2", "  - 0.4848  # theta2")
+    (tmp_path / "params").mkdir()
+    (tmp_path / "params" / "r2.yaml").write_text(text)
+    return "params/r2.yaml"
+
+
+def test_a_robots_own_params_are_its_limits_in_check(tmp_path) -> None:
+    assert p3dx("check", _fleet_mission(tmp_path, None)).returncode == 0
+    out = p3dx("check", _fleet_mission(tmp_path, _slow_params(tmp_path)))
+    assert out.returncode == 1
+    assert "r2 at t =" in out.stdout and "forward speed" in out.stdout, out.stdout
+    assert "r1 at t =" not in out.stdout and "r3 at t =" not in out.stdout, out.stdout
+
+
+def test_a_robots_own_params_build_its_emulated_robot_and_its_model(tmp_path) -> None:
+    from p3dx.mission.runner import LockstepFleet
+    from p3dx.mission.session import mission_params
+
+    mission = load_mission(_fleet_mission(tmp_path, _slow_params(tmp_path)))
+    fleet = LockstepFleet(mission, mission_params(mission, None))
+    fleet.connect()
+    try:
+        assert [p.theta[1] for p in fleet.params] == [0.2424, 0.4848, 0.2424]
+        # the emulated robot's firmware reports the robot's own limit in its CONFIG packet
+        assert [round(lim[0], 3) for lim in fleet.limits] == [1.2, 0.25, 1.2]
+    finally:
+        fleet.close()
+
+
+def test_a_robots_params_file_that_cannot_be_read_names_the_field(tmp_path) -> None:
+    out = p3dx("check", _fleet_mission(tmp_path, "missing.yaml"))
+    assert out.returncode == 2
+    assert "robots[1].params" in out.stderr, out.stderr

@@ -124,6 +124,29 @@ def _shape(draw: Any, n: int) -> dict[str, Any]:
                                      for _ in range(n - 1)]}}
 
 
+#: Robots heavier or lighter than the paper's: theta1 and theta2 (the inertias) scaled, each,
+#: from a params file of their own (robots[i].params); a third of the missions.
+THETA_SCALES = [0.5, 0.75, 1.0, 1.5, 2.0]
+_PARAMS_DIR: list[Path] = []
+
+
+def _theta_params(theta1: float, theta2: float) -> str:
+    """A params file (kept for the session) of a P3-DX with theta1, theta2 scaled."""
+    import tempfile
+
+    from p3dx.paths import fixture
+
+    if not _PARAMS_DIR:
+        _PARAMS_DIR.append(Path(tempfile.mkdtemp(prefix="p3dx-theta-")))
+    path = _PARAMS_DIR[0] / f"theta-{theta1:g}-{theta2:g}.yaml"
+    if not path.exists():
+        text = Path(fixture("params", "p3dx-sh.yaml")).read_text()
+        text = text.replace("  - 0.24089  # theta1", f"  - {0.24089 * theta1:.6g}  # theta1")
+        text = text.replace("  - 0.2424  # theta2", f"  - {0.2424 * theta2:.6g}  # theta2")
+        path.write_text(text)
+    return str(path)
+
+
 #: Control periods a lab may choose (the format takes any multiple of the 0.1 s SIP cycle);
 #: half the missions keep the default.
 PERIODS = [0.1, 0.1, 0.1, 0.2, 0.3, 0.4, 0.5]
@@ -160,12 +183,16 @@ def missions(draw: Any) -> dict[str, Any]:
         data["t0_s"] = t0
     # Robots start up to 2.5 m off their places at t = 0, facing anywhere.
     places = _places_at_start(data)
+    heavy = draw(st.integers(0, 2)) == 0
     for i, robot in enumerate(data["robots"]):
         off = _r(draw, 0.5, 2.5)
         angle = math.radians(_r(draw, -180, 180, 0))
         robot["start"] = {"x_m": round(float(places[i, 0]) + off * math.cos(angle), 3),
                           "y_m": round(float(places[i, 1]) + off * math.sin(angle), 3),
                           "yaw_deg": _r(draw, -180, 180, 0)}
+        if heavy:
+            robot["params"] = _theta_params(draw(st.sampled_from(THETA_SCALES)),
+                                            draw(st.sampled_from(THETA_SCALES)))
     return data
 
 
@@ -442,20 +469,9 @@ def test_a_stop_needing_the_manoeuvre_at_a_long_period_is_refused() -> None:
     assert "does not settle" in text, text
 
 
-def _scaled_params(tmp: Path, theta1: float, theta2: float) -> str:
-    from p3dx.paths import fixture
-
-    text = Path(fixture("params", "p3dx-sh.yaml")).read_text()
-    text = text.replace("  - 0.24089  # theta1", f"  - {0.24089 * theta1:.6g}  # theta1")
-    text = text.replace("  - 0.2424  # theta2", f"  - {0.2424 * theta2:.6g}  # theta2")
-    path = tmp / f"heavy-{theta1:g}-{theta2:g}.yaml"
-    path.write_text(text)
-    return str(path)
-
-
 @pytest.mark.parametrize(("mission", "theta1", "theta2"), [
     ("exp-line", 1.0, 2.0), ("exp-fixed-point", 2.0, 0.5)])
-def test_heavier_robots_meet_the_robust_target(tmp_path: Path, mission: str, theta1: float,
+def test_heavier_robots_meet_the_robust_target(mission: str, theta1: float,
                                                theta2: float) -> None:
     # Issue 20: theta from the robots' own params, 0.5x-2x the paper's theta1, theta2, with
     # --robust's 20 % on top. exp-line with theta2 2x: 45 mm (the turn rates ringing at
@@ -463,7 +479,7 @@ def test_heavier_robots_meet_the_robust_target(tmp_path: Path, mission: str, the
     # gains now follow the loops' poles per sample (control/mission_control.py, loop_gains).
     from p3dx.params import load_params
 
-    path = _scaled_params(tmp_path, theta1, theta2)
+    path = _theta_params(theta1, theta2)
     m_spec = parse_mission(_bundled(mission), f"{mission}.yaml")
     assert feasibility(m_spec, load_params(path)).ok
     m = _metrics(m_spec, robust=True, params=path)

@@ -18,6 +18,7 @@ from typing import Any
 from p3dx.control.feasibility import Feasibility, RobotLimits, check_mission
 from p3dx.control.mission import Mission, MissionError, control_every
 from p3dx.driver.urls import UrlError, check_url
+from p3dx.errors import InputError
 from p3dx.tools.cli import ToolError, ToolFailure
 
 
@@ -31,11 +32,21 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", action="store_true", help="print the verdict as one JSON object")
 
 
+def _own_params(mission: Mission, params: Any) -> list[Any]:
+    from p3dx.mission.session import mission_params
+
+    try:
+        return mission_params(mission, params)
+    except InputError as exc:
+        raise ToolError(str(exc)) from None
+
+
 def robot_limits(mission: Mission, params: Any, given: list[str]) -> list[RobotLimits]:
-    """One :class:`RobotLimits` per robot: from its live CONFIG where a URL is given."""
+    """One :class:`RobotLimits` per robot: from its live CONFIG where a URL is given, else
+    from its params (its own, ``robots[i].params``; ``params``; or the built-in P3-DX's)."""
     from p3dx.params import builtin_params
 
-    base = params or builtin_params("p3dx-sh")
+    own = _own_params(mission, params)
     names = [r.name for r in mission.robots]
     urls: dict[str, str] = {}
     for item in given:
@@ -51,14 +62,14 @@ def robot_limits(mission: Mission, params: Any, given: list[str]) -> list[RobotL
             raise ToolError(f"--robot {name}: {exc}") from None
         urls[name] = url
     out = []
-    for name in names:
+    for name, mine in zip(names, own, strict=True):
         if name not in urls:
-            out.append(RobotLimits.of(mission, base))
+            out.append(RobotLimits.of(mission, mine or builtin_params("p3dx-sh")))
             continue
         from p3dx.driver import Robot
 
         try:
-            with Robot.connect(urls[name], params=params) as robot:
+            with Robot.connect(urls[name], params=mine) as robot:
                 out.append(RobotLimits.of(mission, robot.params, robot.limits))
         except (OSError, TimeoutError, RuntimeError) as exc:
             raise ToolFailure(f"--robot {name}={urls[name]}: cannot read its limits ({exc})") \
@@ -72,8 +83,9 @@ def feasibility(mission: Mission, params: Any, given: list[str] | None = None) -
     from p3dx.params import builtin_params
 
     try:
-        control_every(mission.t0_s, (params or builtin_params("p3dx-sh")).sip_cycle_s,
-                      mission.source)
+        for mine in _own_params(mission, params):
+            control_every(mission.t0_s, (mine or builtin_params("p3dx-sh")).sip_cycle_s,
+                          mission.source)
     except MissionError as exc:
         raise ToolError(str(exc)) from None
     return check_mission(mission, robot_limits(mission, params, given or []))

@@ -81,6 +81,15 @@ def offset_state(state: RobotState, a: float) -> tuple[float, float, float, floa
 # Lock-step
 
 
+def per_robot_params(params: RobotParams | Sequence[RobotParams | None] | None,
+                     n: int) -> list[RobotParams | None]:
+    """One params for all ``n`` robots, or each robot's own (a sequence, leader first)."""
+    given = list(params) if isinstance(params, (list, tuple)) else [params] * n
+    if len(given) != n:
+        raise ValueError(f"params: {len(given)} given for {n} robots")
+    return given  # type: ignore[return-value]
+
+
 class RobotsFleet(ABC):
     """The mission's robots, leader first, on one robot interface (`p3dx.driver.Robot` or
     `p3dx.driver.lockstep.LockstepRobot`), whatever clock they run on.
@@ -91,11 +100,12 @@ class RobotsFleet(ABC):
     """
 
     def __init__(self, mission: Mission, *, world: World | None = None,
-                 params: RobotParams | None = None) -> None:
+                 params: RobotParams | Sequence[RobotParams | None] | None = None) -> None:
         self.mission = mission
         self.names = [r.name for r in mission.robots]
         self.world = world
-        self.given_params = params
+        #: per robot, leader first: the params it was given (None: what it reports)
+        self.given_params = per_robot_params(params, len(self.names))
         self.robots: list[Any] = []
         self.params: list[RobotParams] = []
         self.limits: list[tuple[float, float]] = []
@@ -105,8 +115,8 @@ class RobotsFleet(ABC):
 
     def starts(self) -> list[tuple[float, float, float]]:
         """Each robot's axle start (its odometry's initial pose)."""
-        a = (self.given_params or builtin_params("p3dx-sh")).a_m
-        return [axle_start(spec.start, a) for spec in self.mission.robots]
+        return [axle_start(spec.start, (given or builtin_params("p3dx-sh")).a_m)
+                for spec, given in zip(self.mission.robots, self.given_params, strict=True)]
 
     @abstractmethod
     def _open(self) -> list[Any]:
@@ -185,22 +195,21 @@ class LockstepFleet(RobotsFleet):
     driver's HOSTBAUD switch unless ``switch_to_baud`` is 0), ``"tcp"`` on unpaced links.
     """
 
-    def __init__(self, mission: Mission, params: RobotParams | None = None, *,
+    def __init__(self, mission: Mission,
+                 params: RobotParams | Sequence[RobotParams | None] | None = None, *,
                  faults: Faults | Sequence[Faults] | None = None, seed: int = 1,
                  log: Any = None, on_raw: RawSink | None = None, link: str = "tcp",
                  switch_to_baud: int | None = None) -> None:
-        base = params or builtin_params("p3dx-sh")
         n = len(mission.robots)
+        bases = [p or builtin_params("p3dx-sh") for p in per_robot_params(params, n)]
         if faults is None:
             faults = Faults()
         per_robot = [faults] * n if isinstance(faults, Faults) else list(faults)
         if len(per_robot) != n:
             raise ValueError(f"faults: {len(per_robot)} given for {n} robots")
-        world = World([RobotSpec(name=r.name, pose=pose, params=base, faults=f, link=link)
-                       for r, pose, f in zip(mission.robots,
-                                             [axle_start(r.start, base.a_m)
-                                              for r in mission.robots],
-                                             per_robot, strict=True)],
+        world = World([RobotSpec(name=r.name, pose=axle_start(r.start, b.a_m), params=b,
+                                 faults=f, link=link)
+                       for r, b, f in zip(mission.robots, bases, per_robot, strict=True)],
                       seed=seed)
         super().__init__(mission, world=world, params=params)
         self.lockstep = LockstepWorld(world)
@@ -213,9 +222,10 @@ class LockstepFleet(RobotsFleet):
 
     def _open(self) -> list[Any]:
         # A given params file is the robots' description: the plant and the driver use it.
-        robots = [self.lockstep.robot(i, params=self.given_params, name=name,
+        robots = [self.lockstep.robot(i, params=given, name=name,
                                       initial_pose=pose, **self._robot_options)
-                  for i, (name, pose) in enumerate(zip(self.names, self.starts(), strict=True))]
+                  for i, (name, pose, given) in enumerate(zip(self.names, self.starts(),
+                                                              self.given_params, strict=True))]
         try:
             self.lockstep.connect(robots)
         except ConnectError as exc:
@@ -242,7 +252,8 @@ class ThreadedFleet(RobotsFleet):
     """
 
     def __init__(self, mission: Mission, urls: Sequence[str], *, world: World | None = None,
-                 log: Any = None, params: RobotParams | None = None,
+                 log: Any = None,
+                 params: RobotParams | Sequence[RobotParams | None] | None = None,
                  **driver_options: Any) -> None:
         super().__init__(mission, world=world, params=params)
         self.urls = list(urls)
@@ -254,8 +265,9 @@ class ThreadedFleet(RobotsFleet):
 
         robots: list[Any] = []
         try:
-            for name, url, pose in zip(self.names, self.urls, self.starts(), strict=True):
-                robots.append(Robot.connect(url, params=self.given_params, log=self.log,
+            for name, url, pose, given in zip(self.names, self.urls, self.starts(),
+                                              self.given_params, strict=True):
+                robots.append(Robot.connect(url, params=given, log=self.log,
                                             name=name, initial_pose=pose,
                                             **self.driver_options))
         except BaseException:

@@ -28,6 +28,7 @@ __all__ = [
     "MissionLog",
     "RunSetup",
     "mission_faults",
+    "mission_params",
     "placement",
     "robot_urls",
     "robust_faults",
@@ -56,6 +57,24 @@ def mission_faults(mission: Mission) -> list[Any]:
                    latency_s=e.latency_cycles * mission.t0_s / 2,
                    velocity_noise_mps=e.velocity_noise_mps, slip=e.slip)
             for i in range(mission.n_robots)]
+
+
+def mission_params(mission: Mission, params: RobotParams | None) -> list[RobotParams | None]:
+    """Each robot's params: its own file (``robots[i].params``), else ``params`` (``--params``),
+    else None (the built-in P3-DX's). A file that cannot be read is bad input naming the
+    robot's field."""
+    from p3dx.params import load_params
+
+    out: list[RobotParams | None] = []
+    for i, robot in enumerate(mission.robots):
+        if robot.params is None:
+            out.append(params)
+            continue
+        try:
+            out.append(load_params(robot.params))
+        except (OSError, ValueError) as exc:
+            raise InputError(f"{mission.source}: robots[{i}].params: {exc}") from None
+    return out
 
 
 def robot_urls(mission: Mission, given: Sequence[str]) -> list[str]:
@@ -181,12 +200,12 @@ def _faults(mission: Mission, setup: RunSetup) -> list[Any]:
 class _Emulated:
     """Emulated robots served in real time on pseudo-terminals, in a thread of their own."""
 
-    def __init__(self, mission: Mission, base: RobotParams, faults: list[Any]) -> None:
+    def __init__(self, mission: Mission, bases: list[RobotParams], faults: list[Any]) -> None:
         from p3dx.emulator import RobotSpec, Server, World
 
-        self.world = World([RobotSpec(name=r.name, pose=R.axle_start(r.start, base.a_m),
-                                      params=base, faults=f)
-                            for r, f in zip(mission.robots, faults, strict=True)])
+        self.world = World([RobotSpec(name=r.name, pose=R.axle_start(r.start, b.a_m),
+                                      params=b, faults=f)
+                            for r, f, b in zip(mission.robots, faults, bases, strict=True)])
         self._tmp = tempfile.TemporaryDirectory(prefix="p3dx-run-")
         self.server = Server(self.world, tcp_base=None,
                              pty_prefix=str(Path(self._tmp.name) / "robot"))
@@ -210,6 +229,8 @@ def run_session(mission: Mission, setup: RunSetup) -> tuple[R.MissionRun, str]:
     emulated: _Emulated | None = None
     bridge = None
     driver_options = {"switch_to_baud": 0} if setup.no_hostbaud else {}
+    # Each robot's own params (robots[i].params), else --params, else the built-in.
+    per_robot = mission_params(mission, setup.params)
     try:
         if real:
             if setup.robust:
@@ -220,23 +241,23 @@ def run_session(mission: Mission, setup: RunSetup) -> tuple[R.MissionRun, str]:
             a_m = (setup.params or builtin_params("p3dx-sh")).a_m
             if setup.confirm is not None:
                 setup.confirm(mission, urls, placement(mission, urls, a_m))
-            fleet: Any = R.ThreadedFleet(mission, urls, log=writer, params=setup.params,
+            fleet: Any = R.ThreadedFleet(mission, urls, log=writer, params=per_robot,
                                          **driver_options)
             kind = "real robots"
         else:
             faults = _faults(mission, setup)
             if setup.realtime:
-                emulated = _Emulated(mission, setup.params or builtin_params("p3dx-sh"),
-                                     faults)
+                emulated = _Emulated(mission, [p or builtin_params("p3dx-sh")
+                                               for p in per_robot], faults)
                 fleet = R.ThreadedFleet(mission, emulated.urls, world=emulated.world,
-                                        log=writer, params=setup.params, **driver_options)
+                                        log=writer, params=per_robot, **driver_options)
                 kind = f"emulated, real time over pseudo-terminals at {setup.serial_kind()}"
             elif setup.serial or setup.no_hostbaud or setup.usb_latency_ms is not None:
-                fleet = R.LockstepFleet(mission, setup.params, faults=faults, log=writer,
+                fleet = R.LockstepFleet(mission, per_robot, faults=faults, log=writer,
                                         link="serial", **driver_options)
                 kind = f"emulated, lock-step over serial lines at {setup.serial_kind()}"
             else:
-                fleet = R.LockstepFleet(mission, setup.params, faults=faults, log=writer)
+                fleet = R.LockstepFleet(mission, per_robot, faults=faults, log=writer)
                 kind = "emulated, lock-step"
         if setup.wrap_fleet is not None:
             fleet, bridge = setup.wrap_fleet(fleet, mission)
