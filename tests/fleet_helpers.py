@@ -99,7 +99,7 @@ class FakeBus:
 
 
 def make_daemon(robot: str):
-    from p3dx.tools.daemon import Daemon
+    from p3dx.fleet.daemon import Daemon
 
     pose = MISSION.robots[["r1", "r2", "r3"].index(robot)].start
     cfg = FL.parse_daemon_config({"fleet": "f", "robot": robot, "url": "loop://",
@@ -172,7 +172,7 @@ class LoopbackFleet:
                                   if e != self.endpoints[i]]}})
 
     def start_daemon(self, name: str):
-        from p3dx.tools.daemon import Daemon
+        from p3dx.fleet.daemon import Daemon
 
         d = Daemon(self.config(name))
         d.start()

@@ -78,7 +78,7 @@ def test_the_readme_fleet_walkthrough_runs_verbatim(tmp_path: Path) -> None:
 
 
 def test_the_live_table_is_redrawn_in_place_on_a_terminal_only() -> None:
-    from p3dx.tools.fleet import LiveTable
+    from p3dx.fleet.status import LiveTable
 
     class Tty(io.StringIO):
         def isatty(self) -> bool:

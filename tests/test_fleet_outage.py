@@ -239,7 +239,7 @@ def test_a_second_daemon_of_a_robot_name_is_reported_and_refused(tmp_path: Path,
                                                                  capsys) -> None:
     import dataclasses
 
-    from p3dx.tools.daemon import Daemon
+    from p3dx.fleet.daemon import Daemon
 
     with LoopbackFleet(tmp_path, only=("r1", "r2")) as h:
         cfg = dataclasses.replace(h.config("r3"), robot="r2")  # r3's robot, named r2

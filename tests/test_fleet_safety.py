@@ -241,9 +241,9 @@ def test_a_leader_whose_link_was_severed_stops_its_followers(tmp_path) -> None:
 
     from p3dx.emulator import RobotSpec, Server, World
     from p3dx.emulator.faults import Faults
+    from p3dx.fleet.daemon import Daemon
     from p3dx.mission.runner import axle_start
     from p3dx.tools.bench_fleet import free_ports, mission_text
-    from p3dx.tools.daemon import Daemon
 
     mission = dataclasses.replace(MISSION, robots=MISSION.robots[:2])
     poses = [axle_start(r.start, PARAMS.a_m) for r in mission.robots]

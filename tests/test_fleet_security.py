@@ -26,8 +26,8 @@ from hypothesis import strategies as st
 
 from p3dx import fleet as FL
 from p3dx.control.mission import load_mission
+from p3dx.fleet import keys as K
 from p3dx.paths import fixture
-from p3dx.tools import fleet_keys as K
 from p3dx.tools.bench_fleet import free_ports
 from p3dx.tools.cli import main
 
@@ -324,9 +324,7 @@ def test_endpoint_overrides_keep_the_security_section_or_are_refused(
     security section and ran "no security (loopback)"; with --listen tls/... it failed
     after connecting to the robot. Now: refused before anything connects (no robot listens
     at the config's URL: an attempt to connect would fail differently, exit 1), or kept."""
-    import argparse
-
-    from p3dx.tools.daemon import _with_overrides
+    from p3dx.fleet.config import with_overrides
 
     (port,) = free_ports(1)
     path = _daemon_yaml(tmp_path, url=f"socket://127.0.0.1:{port}",
@@ -336,8 +334,8 @@ def test_endpoint_overrides_keep_the_security_section_or_are_refused(
         assert main(["daemon", str(path), *option]) == 2, option
         err = capsys.readouterr().err
         assert "with security every endpoint is tls/" in err and "tcp/127.0.0.1:745" in err, err
-    cfg = _with_overrides(FL.load_daemon_config(path), argparse.Namespace(
-        url=None, listen=["tls/127.0.0.1:7450"], connect=["tls/127.0.0.1:7451"]))
+    cfg = with_overrides(FL.load_daemon_config(path), listen=["tls/127.0.0.1:7450"],
+                         connect=["tls/127.0.0.1:7451"])
     assert cfg.bus.security is not None and cfg.bus.security.identity == "r1"
     assert cfg.bus.listen == ("tls/127.0.0.1:7450",) and cfg.bus.connect == ("tls/127.0.0.1:7451",)
     # Without a security section, an override off loopback is refused as in a file.
@@ -450,7 +448,7 @@ class SecureFleet:
             "security": _section(keys, "alice")}))
 
     def start(self) -> None:
-        from p3dx.tools.daemon import Daemon
+        from p3dx.fleet.daemon import Daemon
 
         for i, (name, ep) in enumerate(zip(ROBOTS, self.server.endpoints, strict=True)):
             assert ep.tcp is not None

@@ -102,11 +102,11 @@ def daemon_logs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, object]:
     from p3dx import fleet as FL
     from p3dx.control.mission import load_mission
     from p3dx.emulator import RobotSpec, Server
+    from p3dx.fleet.daemon import Daemon
     from p3dx.mission.runner import axle_start
     from p3dx.params import builtin_params
     from p3dx.paths import fixture
     from p3dx.tools.bench_fleet import RecordingWorld, free_ports, mission_text
-    from p3dx.tools.daemon import Daemon
 
     where = tmp_path_factory.mktemp("daemon-logs")
     path = Path(fixture("missions", "exp-line.yaml"))

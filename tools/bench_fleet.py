@@ -26,7 +26,6 @@ import json
 import math
 import os
 import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -42,26 +41,13 @@ from p3dx import protocol as P
 from p3dx.control import formation as F
 from p3dx.control.mission import Mission, MissionController, load_mission, steady_mask
 from p3dx.emulator import RobotSpec, Server, World
+from p3dx.fleet.demo import free_ports
 from p3dx.mission.runner import axle_start
 from p3dx.params import builtin_params
 from p3dx.paths import fixture
 from p3dx.tools.bench_goals import Goal, goal_lines, goals_json
 
 MISSION = "exp-line.yaml"
-
-
-def free_ports(n: int) -> list[int]:
-    """``n`` TCP ports free on loopback now (bound and released; good enough for tests)."""
-    socks = []
-    try:
-        for _ in range(n):
-            s = socket.socket()
-            s.bind(("127.0.0.1", 0))
-            socks.append(s)
-        return [s.getsockname()[1] for s in socks]
-    finally:
-        for s in socks:
-            s.close()
 
 
 class RecordingWorld(World):

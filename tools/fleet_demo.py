@@ -21,11 +21,8 @@ import time
 from pathlib import Path
 from typing import Any
 
-import yaml
-
+from p3dx.fleet.demo import FLEET
 from p3dx.tools.cli import ToolError
-
-FLEET = "demo"
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -38,7 +35,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def _fleet_file(args: argparse.Namespace) -> Path:
-    from p3dx.tools.fleet import DEFAULT_FLEET_FILE
+    from p3dx.fleet.operator import DEFAULT_FLEET_FILE
 
     return Path(args.config) if args.config else Path(DEFAULT_FLEET_FILE)
 
@@ -129,84 +126,11 @@ def stop(path: Path) -> int:
 
 def serve(args: argparse.Namespace) -> int:
     """The demo's process: emulator + daemons until SIGTERM/SIGINT."""
-    from p3dx import fleet as FL
-    from p3dx.control.mission import load_mission
-    from p3dx.emulator import RobotSpec, Server, World, default_robots
-    from p3dx.mission.runner import axle_start
-    from p3dx.params import builtin_params
-    from p3dx.paths import fixture
-    from p3dx.tools.bench_fleet import free_ports
-    from p3dx.tools.daemon import Daemon
+    from p3dx.fleet.demo import serve as serve_demo
 
     done = threading.Event()
     for sig in (signal.SIGTERM, signal.SIGINT, signal.SIGHUP):
         signal.signal(sig, lambda *_: done.set())
-    path = _fleet_file(args)
-    out_dir = Path(args.dir)
-    n = args.robots
-    names = [f"r{i + 1}" for i in range(n)]
-    # The robots stand where the bundled missions start them (r1..r3), others in a row.
-    starts = {r.name: r.start for r in load_mission(fixture("missions", "exp-line.yaml")).robots}
-    a = builtin_params("p3dx-sh").a_m
-    specs = [RobotSpec(name=name, pose=axle_start(starts[name], a)) if name in starts
-             else RobotSpec(name=name, pose=default_robots(n)[i].pose)
-             for i, name in enumerate(names)]
-    world = World(specs)
-    server = Server(world, tcp_base=0)
-    thread = threading.Thread(target=server.serve_forever, name="p3dx-demo-emulator",
-                              daemon=True)
-    thread.start()
-    endpoints = [f"tcp/127.0.0.1:{p}" for p in free_ports(n)]
-    daemons: list[Any] = []
-
-    def echo(line: str) -> None:
-        print(line, flush=True)
-
-    try:
-        for i, name in enumerate(names):
-            tcp = server.endpoints[i].tcp
-            assert tcp is not None
-            cfg = FL.parse_daemon_config({
-                "fleet": FLEET, "robot": name, "url": f"socket://127.0.0.1:{tcp[1]}",
-                "zenoh": {"listen": [endpoints[i]], "connect": endpoints[:i]}},
-                f"demo {name}")
-            daemons.append(Daemon(cfg, log_file=str(out_dir / f"{name}.mcap"), echo=echo))
-            print(f"{name}: emulated on TCP {tcp[1]}, daemon on {endpoints[i]}", flush=True)
-        # The robots' handshakes wait on the links: all at once (a daemon's own start is
-        # sequential, as on a robot's computer).
-        failed: list[BaseException] = []
-
-        def start(d: Any) -> None:
-            try:
-                d.start()
-            except BaseException as exc:  # noqa: BLE001 - reported below, in this thread
-                failed.append(exc)
-
-        starters = [threading.Thread(target=start, args=(d,)) for d in daemons]
-        for t in starters:
-            t.start()
-        for t in starters:
-            t.join()
-        if failed:
-            raise failed[0]
-        tmp = path.with_name(path.name + ".tmp")
-        tmp.write_text(yaml.safe_dump({
-            "fleet": FLEET, "robots": names, "zenoh": {"connect": endpoints},
-            "demo": {"pid": os.getpid(), "ready": True, "robots": names, "zenoh": list(endpoints),
-                     "robot_tcp": [server.endpoints[i].tcp[1] for i in range(n)],  # type: ignore[index]
-                     "logs": str(out_dir)}}, sort_keys=False))
-        tmp.replace(path)  # whole or not at all: the parent polls it
-        print("ready", flush=True)
-        while not done.wait(0.5):
-            pass
-    finally:
-        for d in daemons:
-            with contextlib.suppress(Exception):
-                d.close()
-        server.stop()
-        thread.join(2.0)
-        server.close()
+    serve_demo(_fleet_file(args), Path(args.dir), args.robots, done,
+               lambda line: print(line, flush=True))
     return 0
-
-
-

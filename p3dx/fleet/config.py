@@ -255,6 +255,30 @@ def load_daemon_config(path: str | Path) -> DaemonConfig:
     return parse_daemon_config(data, str(p), p.parent)
 
 
+def with_overrides(cfg: DaemonConfig, *, url: str | None = None,
+                   listen: Sequence[str] | None = None,
+                   connect: Sequence[str] | None = None) -> DaemonConfig:
+    """The config with another robot URL and other endpoints in place of its own (``p3dx
+    daemon --url --listen --connect``), checked as in a file and keeping its security
+    section: with security every endpoint given must be tls/, and without it every endpoint
+    loopback (ConfigError, before anything connects)."""
+    if url:
+        cfg = dataclasses.replace(cfg, url=url)
+    if listen or connect:
+        given = {"mode": cfg.bus.mode, "multicast_scouting": cfg.bus.multicast_scouting,
+                 "listen": list(listen or cfg.bus.listen),
+                 "connect": list(connect or cfg.bus.connect)}
+        bus = dataclasses.replace(parse_bus_config(given, "command line", "zenoh"),
+                                  security=cfg.bus.security)
+        try:
+            check_exposure(bus.listen, bus.connect, bus.multicast_scouting, bus.mode,
+                           bus.security, f"{cfg.source} with --listen/--connect")
+        except SecurityError as exc:
+            raise ConfigError(str(exc)) from None
+        cfg = dataclasses.replace(cfg, bus=bus)
+    return cfg
+
+
 def zenoh_config(bus: BusConfig, fleet: str | None = None) -> dict[str, Any]:
     """The Zenoh configuration (as JSON) of a `BusConfig`: explicit endpoints, multicast
     scouting as configured, gossip on (peers learn each other's endpoints from those they
