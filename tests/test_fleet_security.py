@@ -604,12 +604,18 @@ def test_non_operators_cannot_command_and_an_operators_estop_is_fast_over_tls(
         assert all(v <= 0.2 for v in latency.values()), latency
         # Each refusal the daemon sees is in its log, with the reason: the three forged
         # e-stops, and viewer's link (a fleet certificate without a role), not r2's.
+        # (The first of each reason per second in full, the others summed up.)
         for r in ROBOTS:
             refused = [c.data for c in fleet.records(r, "/fleet/rejected")]
-            assert [x["reason"] for x in refused if x["reason"] == "auth"] == ["auth"] * 3
+            summed: dict[str, int] = {}
+            for c in fleet.records(r, "/fleet/rejected/summary"):
+                for reason, n in c.data["suppressed"].items():
+                    summed[reason] = summed.get(reason, 0) + n
+            auth = [x for x in refused if x["reason"] == "auth"]
+            assert auth and len(auth) + summed.get("auth", 0) == 3, (refused, summed)
             roles = [x["text"] for x in refused if x["reason"] == "role"]
             assert roles and all("peer 'viewer' at tls/127.0.0.1:" in t for t in roles), refused
-            assert len(refused) == 3 + len(roles), refused
+            assert set(summed) <= {"auth", "role"} and len(refused) == len(auth) + len(roles)
     finally:
         for b in intruders.values():
             b.close()

@@ -129,6 +129,10 @@ class Daemon:
         from p3dx.fleet import Counters
 
         self.counters = Counters()
+        from p3dx.fleet.rejections import RejectionLog
+
+        self.rejections = RejectionLog()
+        self._rejections_lock = threading.Lock()
         self.ros2: Any = None  # p3dx.ros2.mission.DaemonBridge with a `ros2:` config section
         self._closed = False
         self._security_warned: dict[str, float] = {}
@@ -210,6 +214,7 @@ class Daemon:
         if self.robot is not None:
             self.robot.close()
         self.worker.join(2.0)
+        self._flush_rejections(final=True)
         if self.writer is not None:
             self.writer.close()
 
@@ -328,9 +333,28 @@ class Daemon:
                 self._security_warned[err.reason] = now
                 log.warning("%s: refused (%s): %s (more within 10 s are counted, not shown)",
                             self.name, err.reason, err.text)
-        self._log("/fleet/rejected", time.time(),
-                  {"robot": self.name, "reason": err.reason, "text": err.text, "key": key,
-                   "bytes": size}, "p3dx.Event")
+        # In the log: the first of each reason per second in full, the others summed up
+        # (`p3dx.fleet.rejections`): a flood must not fill the disk.
+        now = time.time()
+        with self._rejections_lock:
+            full, summary = self.rejections.add(err.reason, now)
+        if summary is not None:
+            self._log_rejections(summary, now)
+        if full:
+            self._log("/fleet/rejected", now,
+                      {"robot": self.name, "reason": err.reason, "text": err.text, "key": key,
+                       "bytes": size}, "p3dx.Event")
+
+    def _log_rejections(self, summary: dict[str, Any], now: float) -> None:
+        self._log("/fleet/rejected/summary", now, {"robot": self.name, **summary},
+                  "p3dx.Event")
+
+    def _flush_rejections(self, *, final: bool = False) -> None:
+        now = time.time()
+        with self._rejections_lock:
+            summary = self.rejections.flush(now, final=final)
+        if summary is not None:
+            self._log_rejections(summary, now)
 
     def refuse(self, text: str, ref: str) -> None:
         """A well-formed control message that cannot be obeyed (a bad mission, a start in
@@ -345,6 +369,7 @@ class Daemon:
 
     def on_sip(self, st: Any) -> None:
         try:
+            self._flush_rejections()
             self._on_sip(st)
         except Exception:
             # A bug must not leave the robot driving on its last command.
