@@ -147,6 +147,22 @@ def test_a_leader_state_with_an_unknown_estop_stops_the_follower_before_it_is_us
         d.close()
 
 
+def test_an_estopped_daemon_whose_robot_link_drops_still_says_estop() -> None:
+    """Found under load: a link lost and back after an e-stop made the state say lost, then
+    stopped, while the e-stop was still latched (`fleet start` did not say it clears it)."""
+    from p3dx.driver import Lost
+
+    d, fake, bus = make_daemon("r1")
+    try:
+        control(d, FL.EStopMsg("op", time.time(), 1, id="e-1"))
+        d._on_robot_event(Lost(0.0, "no SIP for 8 cycles", None))  # (its Reconnected
+        # changes only a mode that says lost)
+        sip(d, time.time(), *MISSION.robots[0].start)
+        assert d.estopped and bus.states()[-1].mode == "estop"
+    finally:
+        d.close()
+
+
 def test_a_superseded_start_replayed_is_refused() -> None:
     """Before: a start re-sent while its start time was ahead replaced the newer mission."""
     d, fake, bus = make_daemon("r1")

@@ -557,7 +557,7 @@ class Daemon:
                 running = self.role is not None
                 if running:
                     self._abort("lost", f"robot link lost ({ev.reason})")
-                else:
+                elif not self.estopped:  # an e-stop stays what the state says until cleared
                     self.mode = "lost"
             if running:
                 self.event("error", self.fault or "robot link lost")
