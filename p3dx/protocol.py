@@ -16,6 +16,9 @@ from __future__ import annotations
 
 import struct
 from dataclasses import dataclass, field, fields
+from itertools import chain as _chain
+from itertools import repeat
+from operator import itemgetter
 from typing import Any, ClassVar, Literal, NamedTuple
 
 from p3dx.errors import ProtocolError
@@ -848,55 +851,6 @@ class Sync2Reply:
         return make_frame(body)
 
 
-class Sip(NamedTuple):
-    """Standard server information packet 0x32 (stopped) / 0x33 (moving), PROTOCOL.md 4.1.
-
-    Raw protocol fields. Optional tail fields are ``None`` when the packet ends before them;
-    ``extra`` keeps any bytes after the last whole field, so ``encode`` gives back exactly the
-    bytes decoded. (A NamedTuple rather than a dataclass: SIPs are the hot path of decoding.)
-    """
-
-    packet_id: int = 0x32
-    xpos: int = 0
-    ypos: int = 0
-    thpos: int = 0
-    l_vel: int = 0
-    r_vel: int = 0
-    battery: int = 0
-    stall_bumpers: int = 0
-    control: int = 0
-    flags: int = 0
-    compass: int = 0
-    sonar: tuple[tuple[int, int], ...] = ()
-    grip_state: int | None = None
-    anport: int | None = None
-    analog: int | None = None
-    digin: int | None = None
-    digout: int | None = None
-    battery_x10: int | None = None
-    charge_state: int | None = None
-    rotvel: int | None = None
-    fault_flags: int | None = None
-    lat_vel: int | None = None
-    temperature: int | None = None
-    state_of_charge: int | None = None
-    uc_time: int | None = None
-    flags3: int | None = None
-    extra: bytes = b""
-
-    def encode(self) -> bytes:
-        return make_frame(encode_sip_body(self))
-
-    @property
-    def moving(self) -> bool:
-        return self.packet_id == 0x33
-
-
-_SIP_CORE = struct.Struct("<HHhhhBHhHBB")  # 19 bytes up to the sonar count
-_SIP_CORE_FIELDS = ("xpos", "ypos", "thpos", "l_vel", "r_vel", "battery", "stall_bumpers",
-                    "control", "flags", "compass")
-_SIP_CORE_RANGES = ((0, 0xFFFF), (0, 0xFFFF), (-32768, 32767), (-32768, 32767), (-32768, 32767),
-                    (0, 255), (0, 0xFFFF), (-32768, 32767), (0, 0xFFFF), (0, 255))
 #: optional tail fields in order: (name, struct format)
 SIP_TAIL: tuple[tuple[str, str], ...] = (
     ("grip_state", "B"), ("anport", "B"), ("analog", "B"), ("digin", "B"), ("digout", "B"),
@@ -904,11 +858,248 @@ SIP_TAIL: tuple[tuple[str, str], ...] = (
     ("lat_vel", "h"), ("temperature", "b"), ("state_of_charge", "b"), ("uc_time", "I"),
     ("flags3", "I"),
 )
+
+
+#: the fields of a SIP in order, as the constructor, ``_asdict`` and iteration give them
+SIP_FIELDS: tuple[str, ...] = (
+    "packet_id", "xpos", "ypos", "thpos", "l_vel", "r_vel", "battery", "stall_bumpers",
+    "control", "flags", "compass", "sonar", "grip_state", "anport", "analog", "digin", "digout",
+    "battery_x10", "charge_state", "rotvel", "fault_flags", "lat_vel", "temperature",
+    "state_of_charge", "uc_time", "flags3", "extra",
+)
+_SIP_DEFAULTS: tuple[Any, ...] = (0x32,) + (0,) * 10 + ((),) + (None,) * 14 + (b"",)
+_CORE_FORMATS = "BHHhhhBHhHB"  # ID and the ten core fields, body offsets 0..18
+_CORE_OFFSETS = [struct.calcsize("<" + _CORE_FORMATS[:i]) for i in range(11)]
+#: body offset of the sonar count, and of the first reading
+_N_SONAR = 19
+_SONAR0 = 20
+
+_body_len = bytes.__len__
+_body_item = bytes.__getitem__
+_new_body = bytes.__new__
+
+
+class Sip(bytes):
+    """Standard server information packet 0x32 (stopped) / 0x33 (moving), PROTOCOL.md 4.1.
+
+    Raw protocol fields. Optional tail fields are ``None`` when the packet ends before them;
+    ``extra`` keeps any bytes after the last whole field, so ``encode`` gives back exactly the
+    bytes decoded.
+
+    It reads like the NamedTuple it used to be: the same constructor, fields, ``_replace``,
+    ``_asdict``, ``_make`` and ``_fields``; iteration, ``len``, indexing and ``repr`` give the
+    27 fields. What it stores is the packet's body as sent (ID + data; ``bytes(sip)``), and a
+    field is read from it when asked. So decoding a SIP checks its frame and copies its bytes,
+    nothing more, and a SIP is one object the garbage collector never walks (bytes hold no
+    references): a log of a million SIPs costs no collection time.
+
+    Migration from the NamedTuple (issue 23): a ``Sip`` is made valid or not at all: fields no
+    frame can carry (out of range, a tail field after an absent one, over 80 sonar readings)
+    raise ``ValueError`` naming the field when it is made, where ``encode`` raised before; a
+    packet ID other than 0x32/0x33 is still refused by ``encode`` only. Equality is the bytes'
+    (two SIPs are equal when their fields are), ``isinstance(sip, bytes)`` is true, and a SIP
+    no longer equals the plain tuple of its fields.
+    """
+
+    __slots__ = ()
+
+    _fields: ClassVar[tuple[str, ...]] = SIP_FIELDS
+    _field_defaults: ClassVar[dict[str, Any]] = dict(zip(SIP_FIELDS, _SIP_DEFAULTS,
+                                                         strict=True))
+    __match_args__ = SIP_FIELDS
+
+    # Filled in below: properties reading the body.
+    packet_id: int
+    xpos: int
+    ypos: int
+    thpos: int
+    l_vel: int
+    r_vel: int
+    battery: int
+    stall_bumpers: int
+    control: int
+    flags: int
+    compass: int
+    sonar: tuple[tuple[int, int], ...]
+    grip_state: int | None
+    anport: int | None
+    analog: int | None
+    digin: int | None
+    digout: int | None
+    battery_x10: int | None
+    charge_state: int | None
+    rotvel: int | None
+    fault_flags: int | None
+    lat_vel: int | None
+    temperature: int | None
+    state_of_charge: int | None
+    uc_time: int | None
+    flags3: int | None
+    extra: bytes
+
+    def __new__(cls, packet_id: int = 0x32, xpos: int = 0, ypos: int = 0, thpos: int = 0,
+                l_vel: int = 0, r_vel: int = 0, battery: int = 0, stall_bumpers: int = 0,
+                control: int = 0, flags: int = 0, compass: int = 0,
+                sonar: tuple[tuple[int, int], ...] = (), grip_state: int | None = None,
+                anport: int | None = None, analog: int | None = None,
+                digin: int | None = None, digout: int | None = None,
+                battery_x10: int | None = None, charge_state: int | None = None,
+                rotvel: int | None = None, fault_flags: int | None = None,
+                lat_vel: int | None = None, temperature: int | None = None,
+                state_of_charge: int | None = None, uc_time: int | None = None,
+                flags3: int | None = None, extra: bytes = b"") -> Sip:
+        return _sip_from_fields((
+            packet_id, xpos, ypos, thpos, l_vel, r_vel, battery, stall_bumpers, control, flags,
+            compass, sonar, grip_state, anport, analog, digin, digout, battery_x10,
+            charge_state, rotvel, fault_flags, lat_vel, temperature, state_of_charge, uc_time,
+            flags3, extra))
+
+    @classmethod
+    def _make(cls, iterable: Any) -> Sip:
+        values = tuple(iterable)
+        if len(values) != len(SIP_FIELDS):
+            raise TypeError(f"Sip._make: expected {len(SIP_FIELDS)} values, got {len(values)}")
+        return _sip_from_fields(values)
+
+    def _values(self) -> tuple[Any, ...]:
+        """The 27 fields in order (what iteration gives), read with one ``unpack``."""
+        size = _body_len(self)
+        n = _body_item(self, _N_SONAR)
+        k = _tail_fit(size - _SONAR0 - 3 * n)
+        layout = _sip_shape(n, k).layout
+        v = layout.unpack_from(self)
+        it = iter(v[12 : 12 + 2 * n])
+        return (v[:11] + (tuple(zip(it, it, strict=True)),) + v[12 + 2 * n :]
+                + (None,) * (len(SIP_TAIL) - k) + (_body_item(self, slice(layout.size, None)),))
+
+    def _asdict(self) -> dict[str, Any]:
+        return dict(zip(SIP_FIELDS, self._values(), strict=True))
+
+    def _replace(self, **changes: Any) -> Sip:
+        values = self._asdict()
+        unknown = changes.keys() - values.keys()
+        if unknown:
+            raise ValueError(f"Sip._replace: no field(s) {', '.join(sorted(unknown))}")
+        values.update(changes)
+        return _sip_from_fields(tuple(values.values()))
+
+    def __iter__(self) -> Any:
+        return iter(self._values())
+
+    def __len__(self) -> int:
+        return len(SIP_FIELDS)
+
+    def __getitem__(self, index: Any) -> Any:
+        return self._values()[index]
+
+    def __contains__(self, value: object) -> bool:
+        return value in self._values()
+
+    def count(self, value: Any, *args: Any) -> int:  # type: ignore[override]
+        return self._values().count(value)
+
+    def index(self, value: Any, *args: Any) -> int:  # type: ignore[override]
+        return self._values().index(value, *args)
+
+    def __reduce__(self) -> Any:
+        return (_sip_from_body, (bytes(self),))
+
+    def __repr__(self) -> str:
+        return "Sip(" + ", ".join(f"{k}={v!r}" for k, v in zip(SIP_FIELDS, self._values(),
+                                                             strict=True)) + ")"
+
+    def encode(self) -> bytes:
+        return make_frame(encode_sip_body(self))
+
+    @property
+    def moving(self) -> bool:
+        return _body_item(self, 0) == 0x33
+
+
+def _sip_from_body(body: bytes) -> Sip:
+    return _new_body(Sip, body)
+
+
+def _core_getter(i: int) -> Any:
+    if _CORE_FORMATS[i] == "B":
+        offset = _CORE_OFFSETS[i]
+        return lambda sip: _body_item(sip, offset)
+    read = struct.Struct("<" + _CORE_FORMATS[i]).unpack_from
+    offset = _CORE_OFFSETS[i]
+    return lambda sip: read(sip, offset)[0]
+
+
+_READING = struct.Struct("<BH")
+
+
+def _sonar_of(sip: Sip) -> tuple[tuple[int, int], ...]:
+    n = _body_item(sip, _N_SONAR)
+    if not n:
+        return ()
+    return tuple(_READING.iter_unpack(_body_item(sip, slice(_SONAR0, _SONAR0 + 3 * n))))
+
+
+def _tail_getter(j: int) -> Any:
+    read = _TAIL_STRUCTS[j].unpack_from
+    start = _TAIL_SIZES[j]
+    end = _TAIL_SIZES[j + 1]
+
+    def get(sip: Sip) -> int | None:
+        base = _SONAR0 + 3 * _body_item(sip, _N_SONAR)
+        if base + end > _body_len(sip):
+            return None
+        return read(sip, base + start)[0]
+    return get
+
+
+def _extra_of(sip: Sip) -> bytes:
+    size = _body_len(sip)
+    base = _SONAR0 + 3 * _body_item(sip, _N_SONAR)
+    used = base + _TAIL_SIZES[_tail_fit(size - base)]
+    return _body_item(sip, slice(used, None)) if used < size else b""
+
+
+def _sonar_struct(n: int) -> struct.Struct:
+    st = _SONAR_STRUCTS.get(n)
+    if st is None:
+        st = _SONAR_STRUCTS[n] = struct.Struct("<" + "BH" * n)
+    return st
+
+
+_SONAR_STRUCTS: dict[int, struct.Struct] = {}
+
+
+def _sip_from_fields(values: tuple[Any, ...]) -> Sip:
+    """A Sip from its 27 fields in order; ValueError naming the field if no frame carries
+    them."""
+    sonar = values[11]
+    tail = values[12:26]
+    extra = values[26]
+    k = tail.index(None) if None in tail else len(SIP_TAIL)
+    n = len(sonar) if isinstance(sonar, tuple | list) else -1
+    if (0 <= n <= 80 and tail.count(None) == len(SIP_TAIL) - k
+            and isinstance(extra, bytes | bytearray)):
+        try:
+            flat = list(_chain(*sonar))
+            if len(flat) != 2 * n:
+                raise ValueError("a sonar reading is not (number, range)")
+            body = _sip_shape(n, k).layout.pack(*values[:11], n, *flat, *tail[:k])
+        except (TypeError, ValueError, struct.error):
+            pass
+        else:
+            return _new_body(Sip, body + extra if extra else body)
+    _check_sip_fields(dict(zip(SIP_FIELDS, values, strict=True)))
+    raise ValueError(f"Sip: these fields make no SIP: {values!r}")  # not reached
+
+
+_SIP_CORE_FIELDS = ("xpos", "ypos", "thpos", "l_vel", "r_vel", "battery", "stall_bumpers",
+                    "control", "flags", "compass")
+_SIP_CORE_RANGES = ((0, 0xFFFF), (0, 0xFFFF), (-32768, 32767), (-32768, 32767), (-32768, 32767),
+                    (0, 255), (0, 0xFFFF), (-32768, 32767), (0, 0xFFFF), (0, 255))
 _TAIL_STRUCTS = [struct.Struct("<" + fmt) for _, fmt in SIP_TAIL]
 _TAIL_RANGES = {
     "B": (0, 255), "b": (-128, 127), "H": (0, 0xFFFF), "h": (-32768, 32767), "I": (0, 2**32 - 1),
 }
-_SONAR_READING = struct.Struct("<BH")
 #: bytes taken by the first k tail fields, k = 0..14
 _TAIL_SIZES = [struct.calcsize("<" + "".join(fmt for _, fmt in SIP_TAIL[:k]))
                for k in range(len(SIP_TAIL) + 1)]
@@ -917,37 +1108,31 @@ _TAIL_FIT = [max(k for k, size in enumerate(_TAIL_SIZES) if size <= rest)
              for rest in range(_TAIL_SIZES[-1] + 1)]
 
 
-def _sip_builder(n_sonar: int, k: int) -> Any:
-    """A function from a SIP layout's values to the Sip, written out for this shape.
-
-    One tuple display with plain indexing: building the Sip this way costs a third of
-    slicing and concatenating, and SIP decoding is the hot path of logs and the driver.
-    """
-    items = [f"v[{i}]" for i in range(11)]
-    pairs = "".join(f"(v[{12 + 2 * j}], v[{13 + 2 * j}]), " for j in range(n_sonar))
-    items.append(f"({pairs})")
-    items += [f"v[{12 + 2 * n_sonar + i}]" for i in range(k)]
-    items += ["None"] * (len(SIP_TAIL) - k) + ["b''"]
-    source = f"lambda v: _new(Sip, ({', '.join(items)}))"
-    return eval(source, {"_new": tuple.__new__, "Sip": Sip})  # noqa: S307 - our own text
+# The getters (named fields read from the body).
+for _i, _name in enumerate(SIP_FIELDS[:11]):
+    setattr(Sip, _name, property(_core_getter(_i)))
+Sip.sonar = property(_sonar_of)  # type: ignore[assignment]
+for _j, (_name, _) in enumerate(SIP_TAIL):
+    setattr(Sip, _name, property(_tail_getter(_j)))
+Sip.extra = property(_extra_of)  # type: ignore[assignment]
 
 
-#: (sonar count, tail fields present) -> (struct of the ID byte and the data, Sip builder)
-_SIP_SHAPES: dict[tuple[int, int], tuple[struct.Struct, Any]] = {}
+class _SipShape(NamedTuple):
+    """How SIPs of one layout (sonar count, tail fields present) are read and written."""
+
+    layout: struct.Struct  # ID byte and data, field by field (the readings flattened)
 
 
-def _sip_shape(n_sonar: int, k: int) -> tuple[struct.Struct, Any]:
+#: (sonar count, tail fields present) -> its shape
+_SIP_SHAPES: dict[tuple[int, int], _SipShape] = {}
+
+
+def _sip_shape(n_sonar: int, k: int) -> _SipShape:
     shape = _SIP_SHAPES.get((n_sonar, k))
     if shape is None:
-        layout = struct.Struct("<BHHhhhBHhHBB" + "BH" * n_sonar
-                               + "".join(fmt for _, fmt in SIP_TAIL[:k]))
-        shape = _SIP_SHAPES[(n_sonar, k)] = (layout, _sip_builder(n_sonar, k))
+        fmt = "BHHhhhBHhHBB" + "BH" * n_sonar + "".join(fmt for _, fmt in SIP_TAIL[:k])
+        shape = _SIP_SHAPES[(n_sonar, k)] = _SipShape(struct.Struct("<" + fmt))
     return shape
-
-
-#: (frame count byte, sonar count) -> the shape of SIPs whose layout fills the frame exactly:
-#: the decoder's fast path
-_SIP_BY_FRAME: dict[tuple[int, int], tuple[struct.Struct, Any]] = {}
 
 
 def _tail_fit(rest: int) -> int:
@@ -955,25 +1140,35 @@ def _tail_fit(rest: int) -> int:
     return _TAIL_FIT[rest] if rest < len(_TAIL_FIT) else len(SIP_TAIL)
 
 
-def _learn_sip_shape(count: int, n_sonar: int) -> None:
-    shape = _sip_shape(n_sonar, _tail_fit(count - 3 - 19 - 3 * n_sonar))
-    if shape[0].size == count - 2:
-        _SIP_BY_FRAME[(count, n_sonar)] = shape
+class _FrameShape(NamedTuple):
+    """Frames of one count byte, read in runs by the decoder (one ``iter_unpack`` each)."""
+
+    size: int  # whole frame
+    odd: bool  # ID + data has an odd length (its last byte is XORed into the checksum)
+    #: header and checksum: (0xFAFB, words…, [odd byte,] checksum)
+    words: struct.Struct
+    body: struct.Struct  # the body (ID + data) as one bytes field
+
+
+_FRAME_SHAPES: dict[int, _FrameShape] = {}
+
+
+def _frame_shape(count: int) -> _FrameShape:
+    shape = _FRAME_SHAPES.get(count)
+    if shape is None:
+        m = count - 2
+        shape = _FRAME_SHAPES[count] = _FrameShape(
+            count + 3, bool(m & 1), struct.Struct(f">Hx{m >> 1}H{'B' if m & 1 else ''}H"),
+            struct.Struct(f"3x{m}s2x"))
+    return shape
 
 
 def _decode_sip_at(buf: bytes | bytearray, offset: int, n: int) -> Sip | None:
-    """The SIP whose ID byte is at ``offset - 1`` and ``n`` data bytes follow, read in place;
-    None if its sonar count does not fit."""
-    n_sonar = buf[offset + 18]
-    rest = n - 19 - 3 * n_sonar
-    if rest < 0:
+    """The SIP whose ID byte is at ``offset - 1`` and ``n`` data bytes follow; None if its
+    sonar count does not fit."""
+    if n - 19 - 3 * buf[offset + 18] < 0:
         return None
-    layout, build = _sip_shape(n_sonar, _tail_fit(rest))
-    sip = build(layout.unpack_from(buf, offset - 1))
-    if layout.size - 1 < n:
-        # Trailing bytes that make no whole field: kept, so that encode() is exact.
-        sip = sip._replace(extra=bytes(buf[offset + layout.size - 1 : offset + n]))
-    return sip
+    return _new_body(Sip, buf[offset - 1 : offset + n])
 
 
 def decode_sip(packet_id: int, data: bytes) -> Sip:
@@ -988,38 +1183,31 @@ def decode_sip(packet_id: int, data: bytes) -> Sip:
 
 
 def encode_sip_body(sip: Sip) -> bytes:
-    """ID + data of a SIP. One cached struct per shape (the emulator's hot path); the field-by-
-    field checks run only when packing fails, to name the field that is out of range."""
-    tail = sip[12:26]
-    k = tail.index(None) if None in tail else len(SIP_TAIL)
-    sonar = sip.sonar
-    count = len(sonar)
-    if (sip.packet_id == 0x32 or sip.packet_id == 0x33) and count <= 80 and (
-            k == len(SIP_TAIL) or tail[k:].count(None) == len(SIP_TAIL) - k):
-        flat = [v for reading in sonar for v in reading] if count else ()
-        try:
-            return _sip_shape(count, k)[0].pack(*sip[:11], count, *flat, *tail[:k]) + sip.extra
-        except struct.error:
-            pass
-    return _encode_sip_body_checked(sip)
+    """ID + data of a SIP: the bytes it holds (a Sip is valid when made)."""
+    pid = _body_item(sip, 0)
+    if pid != 0x32 and pid != 0x33:
+        raise ValueError(f"Sip packet_id: {pid:#x} is not 0x32 or 0x33")
+    return bytes(sip)
 
 
-def _encode_sip_body_checked(sip: Sip) -> bytes:
-    if sip.packet_id not in (0x32, 0x33):
-        raise ValueError(f"Sip packet_id: {sip.packet_id:#x} is not 0x32 or 0x33")
+def _check_sip_fields(sip: dict[str, Any]) -> None:
+    """Raise ValueError naming the first field of ``sip`` no frame can carry."""
     for name, (lo, hi) in zip(_SIP_CORE_FIELDS, _SIP_CORE_RANGES, strict=False):
-        _check_range("Sip", name, getattr(sip, name), lo, hi)
-    if len(sip.sonar) > 80:
-        raise ValueError(f"Sip sonar: {len(sip.sonar)} readings out of range 0..80")
-    out = bytearray((sip.packet_id,))
-    out += _SIP_CORE.pack(*(getattr(sip, n) for n in _SIP_CORE_FIELDS), len(sip.sonar))
-    for number, rng in sip.sonar:
-        _check_range("Sip", "sonar number", number, 0, 255)
-        _check_range("Sip", "sonar range", rng, 0, 0xFFFF)
-        out += _SONAR_READING.pack(number, rng)
+        _check_range("Sip", name, sip[name], lo, hi)
+    _check_range("Sip", "packet_id", sip["packet_id"], 0, 255)
+    sonar = sip["sonar"]
+    if not isinstance(sonar, tuple | list):
+        raise ValueError(f"Sip sonar: expected a sequence of (number, range), got {sonar!r}")
+    if len(sonar) > 80:
+        raise ValueError(f"Sip sonar: {len(sonar)} readings out of range 0..80")
+    for reading in sonar:
+        if not isinstance(reading, tuple | list) or len(reading) != 2:
+            raise ValueError(f"Sip sonar: reading {reading!r} is not (number, range)")
+        _check_range("Sip", "sonar number", reading[0], 0, 255)
+        _check_range("Sip", "sonar range", reading[1], 0, 0xFFFF)
     absent = None
-    for (name, fmt), st in zip(SIP_TAIL, _TAIL_STRUCTS, strict=False):
-        value = getattr(sip, name)
+    for name, fmt in SIP_TAIL:
+        value = sip[name]
         if value is None:
             absent = absent or name
             continue
@@ -1027,9 +1215,8 @@ def _encode_sip_body_checked(sip: Sip) -> bytes:
             raise ValueError(f"Sip {name}: given, but the earlier tail field {absent} is absent")
         lo, hi = _TAIL_RANGES[fmt]
         _check_range("Sip", name, value, lo, hi)
-        out += st.pack(value)
-    out += sip.extra
-    return bytes(out)
+    if not isinstance(sip["extra"], bytes | bytearray):
+        raise ValueError(f"Sip extra: expected bytes, got {sip['extra']!r}")
 
 
 # CONFIG packet fields in ARIA's reader order (PROTOCOL.md 4.4). "s" = NUL-terminated string.
@@ -1308,6 +1495,25 @@ class DecoderStats:
     truncated: int = 0
 
 
+def _good_run(shape: _FrameShape, run: bytes) -> int:
+    """How many of the back-to-back frames of one size in ``run`` have a good header and
+    checksum, up to the first that has not: all read with one ``iter_unpack``."""
+    good = 0
+    if shape.odd:
+        # (0xFAFB, words…, odd byte, checksum): the words' sum with the odd byte XORed in
+        for t in shape.words.iter_unpack(run):
+            if t[0] != 0xFAFB or ((sum(t) - 0xFAFB - t[-2] - t[-1]) & 0xFFFF) ^ t[-2] != t[-1]:
+                break
+            good += 1
+    else:
+        # (0xFAFB, words…, checksum): the words' sum is the checksum modulo 2**16
+        for t in shape.words.iter_unpack(run):
+            if t[0] != 0xFAFB or (sum(t) - 0xFAFB - (t[-1] << 1)) & 0xFFFF:
+                break
+            good += 1
+    return good
+
+
 @dataclass
 class Decoder:
     """Incremental frame decoder for one direction. ``feed`` never raises.
@@ -1368,26 +1574,41 @@ class Decoder:
         pos = 0
         n = len(buf)
         words = _WORDS
-        shapes = _SIP_BY_FRAME if robot else None
-        frames = 0
+        new_sip = _new_body
+        first = itemgetter(0)
+        general = 0  # items given by the general path (the fast path's are all SIPs)
         while True:
-            # Fast path: a SIP of a shape seen before starts right here (a stream of SIPs
-            # back to back, the common case). Anything else takes the general path below.
-            if (shapes is not None and n - pos >= 25 and buf[pos] == 0xFA
-                    and buf[pos + 1] == 0xFB):
+            # Fast path: a SIP starts right here (a stream of SIPs back to back, the common
+            # case): checked, and its body kept as it is. Anything else takes the general path.
+            if (robot and n - pos >= 25 and buf[pos] == 0xFA and buf[pos + 1] == 0xFB
+                    and (buf[pos + 3] | 1) == 0x33):
                 count = buf[pos + 2]
-                end = pos + 3 + count
-                shape = shapes.get((count, buf[pos + 22]))
-                if shape is not None and end <= n and (buf[pos + 3] | 1) == 0x33:
-                    m = count - 2
-                    c = sum(words[m >> 1].unpack_from(buf, pos + 3)) & 0xFFFF
-                    if m & 1:
-                        c ^= buf[end - 3]
-                    if c == (buf[end - 2] << 8) | buf[end - 1]:
-                        out.append(shape[1](shape[0].unpack_from(buf, pos + 3)))
-                        frames += 1
-                        pos = end
-                        continue
+                size = count + 3
+                end = pos + size
+                if end <= n and 3 * buf[pos + 22] <= count - 22:
+                    last = end
+                    while (last + size <= n and buf[last + 2] == count
+                           and (buf[last + 3] | 1) == 0x33 and 3 * buf[last + 22] <= count - 22):
+                        last += size
+                    if last > end:
+                        # A run of SIP frames of this size: checked and cut at once.
+                        shape = _FRAME_SHAPES.get(count) or _frame_shape(count)
+                        good = _good_run(shape, bytes(buf[pos:last]))
+                        if good:
+                            run = bytes(buf[pos : pos + good * size])
+                            out.extend(map(new_sip, repeat(Sip),
+                                           map(first, shape.body.iter_unpack(run))))
+                            pos += good * size
+                            continue
+                    else:
+                        m = count - 2
+                        c = sum(words[m >> 1].unpack_from(buf, pos + 3)) & 0xFFFF
+                        if m & 1:
+                            c ^= buf[end - 3]
+                        if c == (buf[end - 2] << 8) | buf[end - 1]:
+                            out.append(new_sip(Sip, buf[pos + 3 : end - 2]))
+                            pos = end
+                            continue
             start = buf.find(HEADER, pos)
             if start < 0:
                 # Keep a trailing FA: it may be the start of a header.
@@ -1426,6 +1647,7 @@ class Decoder:
                 stats.bad_checksums += 1
                 if self.keep_rejects:
                     out.append(Rejected("bad checksum", bytes(buf[pos:end])))
+                    general += 1
                 stats.skipped_bytes += 1
                 pos += 1
                 continue
@@ -1434,15 +1656,15 @@ class Decoder:
             if robot and (pid == 0x32 or pid == 0x33) and m > 19:
                 sip = _decode_sip_at(buf, pos + 4, m - 1)
                 if sip is not None:
-                    if not sip.extra:
-                        _learn_sip_shape(count, len(sip.sonar))
                     out.append(sip)
+                    general += 1
                     pos = end
                     continue
             body = bytes(buf[pos + 4 : end - 2])
             out.append(self._parse(pid, body))
+            general += 1
             pos = end
-        stats.frames += frames
+        stats.frames += len(out) - general
         del buf[:pos]
         return out
 
