@@ -755,10 +755,9 @@ _COMMAND_CLASSES: tuple[type[Command], ...] = (
     SimLrfSetFovStart, SimLrfSetFovEnd, SimLrfSetRes, SimStatRequest, SimMessage, SimExit,
 )
 
-for _cls in _COMMAND_CLASSES:
-    # Subclasses add no fields; re-decorating gives each its own frozen dataclass identity.
-    if "__dataclass_fields__" not in _cls.__dict__:
-        dataclass(frozen=True)(_cls)
+# The command classes add no fields: each inherits its base's frozen dataclass methods, which
+# act on the instance's own class (repr names it, eq compares only the same class). Decorating
+# each of them again cost a third of a second at every start of a p3dx process.
 
 #: command number -> class
 COMMANDS: dict[int, type[Command]] = {c.number: c for c in _COMMAND_CLASSES}
