@@ -11,6 +11,7 @@ Shapes: ``state`` is ``(5,)`` or ``(N, 5)`` (``x, y, psi, u, w``; only u and w a
 
 from __future__ import annotations
 
+import math
 from typing import Literal
 
 import numpy as np
@@ -100,6 +101,10 @@ def dynamic_control(
 def _hold_factor(x: ArrayLike) -> FloatArray | float:
     """``x / (1 - exp(-x))``: a first-order lag of pole ``x`` (per sample) driven by a held
     input covers ``(1 - exp(-x))`` of the way where its Euler step says ``x``. 1 at x = 0."""
+    if isinstance(x, float | int):
+        # One pole (theta shared by the robots): plain float math, the same function.
+        xf = float(x)
+        return 1.0 + xf / 2 if abs(xf) < 1e-9 else xf / -math.expm1(-xf)
     xa = np.asarray(x, dtype=float)
     tiny = np.abs(xa) < 1e-9
     safe = np.where(tiny, 1.0, xa)

@@ -53,10 +53,16 @@ class LatencyEstimator:
         self.disturbance_gain = float(disturbance_gain)
         # commands by sample index, newest last; index -1 - j is the command of sample k-1-j
         self._sent: list[FloatArray] = [np.zeros((n, 2))] * (self.max_half // 2 + 2)
+        self._sent_lists: list[list[list[float]]] | None = None  # self._sent as floats
+        self._acting_cache: dict[int, list[tuple[float, float]]] = {}
+        #: theta of each robot as floats, (N, 6)
+        self._theta_rows = np.broadcast_to(self.theta, (n, 6)).tolist()
         self._previous: FloatArray | None = None
         #: the firmware's ramp rates (N, 2), m/s^2 and rad/s^2, or None for commands that act
         #: at once
         self.ramp = None if ramp is None else np.broadcast_to(np.asarray(ramp, float), (n, 2))
+        self._ramp_floats = (None if self.ramp is None
+                             else np.maximum(self.ramp, 1e-12).tolist())
 
     @property
     def delay(self) -> FloatArray:
@@ -89,28 +95,80 @@ class LatencyEstimator:
         covered = (rate * (done * done - s0 * s0) / 2 + size * (s1 - done)) / half
         return before + np.sign(step) * covered
 
+    def _acting_floats(self, late: int) -> list[tuple[float, float]]:
+        """:meth:`_acting` as ``[robot] -> (uc, wc)`` for ``late`` = half_from_now - h
+        (all it depends on), in Python floats: the same arithmetic, operation by operation (a
+        handful of robots and candidates is scalar work, cheaper than the small arrays it ran
+        on). Kept until the next command is sent: the candidates share them."""
+        row = self._acting_cache.get(late)
+        if row is not None:
+            return row
+        sent = self._sent_lists
+        if sent is None:
+            sent = self._sent_lists = [c.tolist() for c in self._sent]
+        j = len(sent) + late // 2
+        cmd = sent[j]
+        ramp = self._ramp_floats
+        if ramp is None:
+            row = [(c[0], c[1]) for c in cmd]
+        else:
+            before = sent[j - 1] if j > 0 else cmd
+            half = self.t0 / 2
+            s0 = (late % 2) * half
+            s1 = s0 + half
+            row = []
+            for c, b, r in zip(cmd, before, ramp, strict=True):
+                pair = []
+                for k in (0, 1):
+                    step = c[k] - b[k]
+                    size = abs(step)
+                    rate = r[k]
+                    done = min(max(size / rate, s0), s1)
+                    covered = (rate * (done * done - s0 * s0) / 2 + size * (s1 - done)) / half
+                    sign = 1.0 if step > 0 else (-1.0 if step < 0 else 0.0)
+                    pair.append(b[k] + sign * covered)
+                row.append((pair[0], pair[1]))
+        self._acting_cache[late] = row
+        return row
+
     def observe(self, state: FloatArray) -> FloatArray:
         """Score the candidate delays against the newly measured ``state`` ``(N, 5)``."""
         s = np.asarray(state, float)
         if self._previous is not None:
             # From the previous sample (half-steps -2 and -1 before now) with each candidate's
-            # commands, all candidates in one call.
+            # commands: per robot and candidate, in Python floats (scalar work; the figures
+            # are those of the array version, operation by operation).
             half = self.t0 / 2
-            cand = range(self.max_half + 1)
-            x = np.broadcast_to(self._previous, (len(cand),) + self._previous.shape)
-            du, dw = self.disturbance[:, 0], self.disturbance[:, 1]
-            u = np.broadcast_to(self._previous[:, 3], (len(cand), len(self.a)))
-            w = np.broadcast_to(self._previous[:, 4], (len(cand), len(self.a)))
-            for m in (-2, -1):
-                cmds = np.stack([self._acting(m, h) for h in cand])
-                u, w = _velocity_step(u, w, cmds[..., 0], cmds[..., 1], self._th, half, du, dw)
-            x = np.stack([u, w], axis=-1)
-            miss = (x[..., 0] - s[:, 3]) ** 2 + (self.a * (x[..., 1] - s[:, 4])) ** 2
-            self.score = self.forget * self.score + miss.T
+            acting = [[self._acting_floats(m - h) for h in range(self.max_half + 1)]
+                      for m in (-2, -1)]
+            n_cand = self.max_half + 1
+            prev = self._previous.tolist()
+            meas = s.tolist()
+            dist = self.disturbance.tolist()
+            forget = self.forget
+            score = self.score.tolist()
+            reach: list[list[tuple[float, float]]] = []
+            for i, (th, a) in enumerate(zip(self._theta_rows, self.a.tolist(), strict=True)):
+                du, dw = dist[i]
+                u0, w0 = prev[i][3], prev[i][4]
+                mu, mw = meas[i][3], meas[i][4]
+                row = score[i]
+                ends = []
+                for h in range(n_cand):
+                    u, w = u0, w0
+                    for cmds in acting:
+                        uc, wc = cmds[h][i]
+                        u, w = _velocity_step_float(u, w, uc, wc, th, half, du, dw)
+                    eu = u - mu
+                    ew = a * (w - mw)
+                    row[h] = forget * row[h] + (eu * eu + ew * ew)
+                    ends.append((u, w))
+                reach.append(ends)
+            self.score = np.array(score)
             # Prefer the shorter delay unless a longer one explains the data clearly better.
-            self.half_delay = np.argmin(self.score * (1.0 + 0.05 * np.arange(len(cand))), axis=1)
+            self.half_delay = np.argmin(self.score * (1.0 + 0.05 * np.arange(n_cand)), axis=1)
             # What the best candidate still misses is model error: integrate it (an observer).
-            best = x[self.half_delay, np.arange(len(self.a))]
+            best = np.array([reach[i][h] for i, h in enumerate(self.half_delay.tolist())])
             surprise = (s[:, 3:5] - best) / self.t0
             self.disturbance += self.disturbance_gain * surprise
         self._previous = s
@@ -122,8 +180,8 @@ class LatencyEstimator:
         half = self.t0 / 2
         delta = self._delta()
         for m in range(half_delay):
-            s = M.step(s, self._acting(m, half_delay), self.theta, self.a, half, delta,
-                       max_substep=half)
+            s = M.step(s, np.array(self._acting_floats(m - half_delay)), self.theta, self.a,
+                       half, delta, max_substep=half)
         return s
 
     def _delta(self) -> FloatArray:
@@ -136,20 +194,25 @@ class LatencyEstimator:
         """The command issued at this sample."""
         self._sent = self._sent[1:] + [np.stack([np.asarray(uc, float),
                                                  np.asarray(wc, float)], axis=-1)]
+        self._sent_lists = None
+        self._acting_cache = {}
 
 
-def _velocity_step(u: FloatArray, w: FloatArray, uc: FloatArray, wc: FloatArray,
-                   th: tuple[FloatArray, ...], dt: float, du: FloatArray,
-                   dw: FloatArray) -> tuple[FloatArray, FloatArray]:
-    """One RK4 step of eq. (1)'s velocity rows alone (they do not depend on the pose)."""
+def _velocity_step_float(u: float, w: float, uc: float, wc: float, th: list[float], dt: float,
+                         du: float, dw: float) -> tuple[float, float]:
+    """One RK4 step of eq. (1)'s velocity rows alone (they do not depend on the pose), for one
+    robot and candidate in Python floats."""
     t1, t2, t3, t4, t5, t6 = th
-
-    def f(u: FloatArray, w: FloatArray) -> tuple[FloatArray, FloatArray]:
-        return (t3 * w * w - t4 * u + uc) / t1 + du, (-t5 * u * w - t6 * w + wc) / t2 + dw
-
-    a_u, a_w = f(u, w)
-    b_u, b_w = f(u + 0.5 * dt * a_u, w + 0.5 * dt * a_w)
-    c_u, c_w = f(u + 0.5 * dt * b_u, w + 0.5 * dt * b_w)
-    d_u, d_w = f(u + dt * c_u, w + dt * c_w)
+    a_u = (t3 * w * w - t4 * u + uc) / t1 + du
+    a_w = (-t5 * u * w - t6 * w + wc) / t2 + dw
+    u1, w1 = u + 0.5 * dt * a_u, w + 0.5 * dt * a_w
+    b_u = (t3 * w1 * w1 - t4 * u1 + uc) / t1 + du
+    b_w = (-t5 * u1 * w1 - t6 * w1 + wc) / t2 + dw
+    u2, w2 = u + 0.5 * dt * b_u, w + 0.5 * dt * b_w
+    c_u = (t3 * w2 * w2 - t4 * u2 + uc) / t1 + du
+    c_w = (-t5 * u2 * w2 - t6 * w2 + wc) / t2 + dw
+    u3, w3 = u + dt * c_u, w + dt * c_w
+    d_u = (t3 * w3 * w3 - t4 * u3 + uc) / t1 + du
+    d_w = (-t5 * u3 * w3 - t6 * w3 + wc) / t2 + dw
     return (u + dt / 6 * (a_u + 2 * b_u + 2 * c_u + d_u),
             w + dt / 6 * (a_w + 2 * b_w + 2 * c_w + d_w))

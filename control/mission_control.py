@@ -253,7 +253,7 @@ class MissionController:
         k = min(k, last)
         if self._stop is not None and self._stop[0] <= k < self._stop[1]:
             return self._stop[2]
-        if self.m.reference.sample(k * t0).moving:
+        if self.m.reference.moving_at(k * t0):
             return None
         end = k + 1
         while end <= last:

@@ -21,6 +21,7 @@ Units SI; angles in rad, counter-clockwise from +x.
 
 from __future__ import annotations
 
+import bisect
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -521,6 +522,7 @@ class Reference:
         self._starts = np.concatenate(
             [[0.0], np.cumsum([p.duration for p in placed])]
         )
+        self._starts_list = self._starts.tolist()
         self.end_pose = (pos[0], pos[1], h)
 
     @property
@@ -541,6 +543,14 @@ class Reference:
         phases = [False, *(p.moving for p in self._placed), False]
         return np.array([float(self._starts[i]) for i in range(len(self._starts))
                          if phases[i] != phases[i + 1]])
+
+    def moving_at(self, t: float) -> bool:
+        """``sample(t).moving`` for one time, without evaluating the pose (a controller asks
+        it every sample)."""
+        starts = self._starts
+        if not 0.0 <= t < starts[-1]:
+            return False
+        return self._placed[bisect.bisect_right(self._starts_list, t) - 1].moving
 
     def sample(self, t: ArrayLike) -> RefPoint:
         """The reference at time(s) ``t``: scalar t gives floats, an array gives arrays."""

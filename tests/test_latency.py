@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from p3dx.control.latency import LatencyEstimator
 from p3dx.control.mission import load_mission
@@ -70,3 +72,22 @@ def test_a_link_with_latency_reads_it_in_half_samples(one_way_s: float, half_sam
     aware, _ = _drive(one_way_s)
     settled = np.array(aware[40:])
     assert (settled == half_samples).mean() > 0.95, np.unique(settled, return_counts=True)
+
+
+@given(st.lists(st.tuples(st.floats(-1.5, 1.5), st.floats(-3.0, 3.0)), min_size=8, max_size=8),
+       st.sampled_from([None, (0.3, 1.0), (0.0, 2.5), (5.0, 0.01)]),
+       st.integers(-6, -1), st.integers(0, 4))
+@settings(max_examples=60, deadline=None)
+def test_the_float_ramp_model_is_the_array_one(commands: list[tuple[float, float]],
+                                               ramp: tuple[float, float] | None,
+                                               late: int, h: int) -> None:
+    """The estimator runs the ramp model in Python floats (scalar work); the array version,
+    `_acting`, is its definition: the same figures, bit for bit."""
+    n = 2
+    est = LatencyEstimator(np.tile([0.24, 0.23, 0.004, 0.98, 0.003, 1.0], (n, 1)),
+                           np.full(n, 0.2), 0.1, ramp=None if ramp is None else np.array(ramp))
+    for k in range(0, len(commands), n):
+        pair = np.array(commands[k:k + n])
+        est.sent(pair[:, 0], pair[:, 1])
+    # late: half samples from the command's arrival (what observe and predict ask, <= -1)
+    assert np.array_equal(np.array(est._acting_floats(late)), est._acting(late + h, h))

@@ -255,3 +255,19 @@ def test_bad_segments_are_errors():
         tr.Reference(["circle"])  # type: ignore[list-item]
     with pytest.raises(ValueError, match="start"):
         tr.Reference([], start=(1.0,))  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize("name", ["exp-right-angle", "exp-fixed-point", "sim-eight"])
+@given(st.floats(-2.0, 80.0), st.integers(0, 12))
+@settings(max_examples=60, deadline=None)
+def test_moving_at_is_the_samples_moving(name: str, t: float, boundary: int) -> None:
+    """`Reference.moving_at` (the controller's cheap question each sample) answers what
+    `sample(t).moving` does, at any time and at the segments' edges on either side."""
+    from p3dx.control.mission import load_mission
+    from p3dx.paths import mission_file
+
+    ref = load_mission(mission_file(name)).reference
+    starts = ref._starts
+    edge = float(starts[boundary % len(starts)])
+    for when in (t, edge, math.nextafter(edge, -math.inf), math.nextafter(edge, math.inf)):
+        assert ref.moving_at(when) == ref.sample(when).moving
