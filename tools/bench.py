@@ -27,6 +27,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "default)")
     p.add_argument("--usb-latency-ms", type=float, metavar="MS",
                    help="driver: a USB adapter's latency timer on the emulated robots")
+    p.add_argument("--client", metavar="COMMAND",
+                   help="driver: also run this client program once per robot against the same "
+                        "emulator ({device}: the robot's pty) and compare its CPU with the "
+                        "driver's, e.g. an ARIA program that sets a velocity on every SIP")
 
 
 def run(args: argparse.Namespace) -> int:
