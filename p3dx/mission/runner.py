@@ -17,7 +17,7 @@ import math
 from abc import ABC, abstractmethod
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 
@@ -31,9 +31,13 @@ from p3dx.control.mission import (
 from p3dx.control.model import axle_pose
 from p3dx.driver import ConnectError, RobotState
 from p3dx.driver.lockstep import LockstepStall, LockstepWorld, RawSink
-from p3dx.emulator import Faults, RobotSpec, World
 from p3dx.errors import MissionFailure
 from p3dx.params import RobotParams, builtin_params
+
+if TYPE_CHECKING:
+    # The emulator is imported where a lock-step fleet is built: the daemon on a robot takes
+    # offset_state from here and needs none of it (3 MiB of its memory).
+    from p3dx.emulator import Faults, World
 
 FloatArray = np.ndarray
 
@@ -202,6 +206,8 @@ class LockstepFleet(RobotsFleet):
                  switch_to_baud: int | None = None) -> None:
         n = len(mission.robots)
         bases = [p or builtin_params("p3dx-sh") for p in per_robot_params(params, n)]
+        from p3dx.emulator import Faults, RobotSpec, World
+
         if faults is None:
             faults = Faults()
         per_robot = [faults] * n if isinstance(faults, Faults) else list(faults)
