@@ -946,3 +946,13 @@ def test_random_bytes_never_crash_the_core(chunks, in_handshake):
         t += 0.037
     core.feed(_sip(1, 2, 3) + bytes(chunks[0] if chunks else b"") + _sip(4, 5, 6), t)
     core.poll(t + 5.0)
+
+
+@given(st.sampled_from([None, ("vel", 0), ("vel", -300), ("vel2", (3, -4))]),
+       st.sampled_from([None, ("rvel", 0), ("rvel", 25), ("head", 90)]))
+def test_the_refresh_numbers_are_those_of_the_refresh_commands(trans, rot) -> None:  # noqa: ANN001
+    """The reader's deadline asks which commands a keep-alive would re-send by number only
+    (without making them); it must name exactly those the refresh sends."""
+    core = DriverCore()
+    core._trans, core._rot = trans, rot
+    assert core._refresh_numbers() == tuple(c.number for c in core._refresh_commands())

@@ -269,6 +269,20 @@ class Commands:
             self._rot = None
             self._send(P.Vel2(left, right), now)
 
+    def _refresh_numbers(self) -> tuple[int, ...]:
+        """The command numbers `_refresh_commands` would give, without making the commands
+        (the reader asks for them at every wake, to know its next deadline)."""
+        trans, rot = self._trans, self._rot
+        numbers: tuple[int, ...] = ()
+        if trans is not None:
+            if trans[0] == "vel":
+                numbers = (P.Vel.number,)
+            elif trans[0] == "vel2":
+                numbers = (P.Vel2.number,)
+        if rot is not None:
+            numbers += (P.RVel.number if rot[0] == "rvel" else P.Head.number,)
+        return numbers
+
     def _refresh_commands(self) -> list[P.Command]:
         out: list[P.Command] = []
         trans, rot = self._trans, self._rot

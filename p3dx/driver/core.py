@@ -382,9 +382,10 @@ class DriverCore(Handshake, Commands):
 
     def _connected_deadline(self) -> float:
         t = self._last_sip + self.lost_after_cycles * self.sip_cycle_s
-        refresh = self._refresh_commands()
+        refresh = self._refresh_numbers()
         if refresh:
-            t = min(t, min(self._sent_at.get(c.number, -math.inf) for c in refresh)
+            sent_at = self._sent_at
+            t = min(t, min(sent_at.get(number, -math.inf) for number in refresh)
                     + self.keepalive_s)
         else:
             t = min(t, self._last_tx + self.keepalive_s)
@@ -417,14 +418,13 @@ class DriverCore(Handshake, Commands):
             self._send(P.Vel(0), now)
             self._send(P.RVel(0), now)
             self._events.append(CommandTimeout(now, idle))
-        refresh = self._refresh_commands()
-        if refresh:
-            due = [c for c in refresh
-                   if now >= self._sent_at.get(c.number, -math.inf) + self.keepalive_s]
-            if due:
+        numbers = self._refresh_numbers()
+        if numbers:
+            if any(now >= self._sent_at.get(number, -math.inf) + self.keepalive_s
+                   for number in numbers):
                 # Re-send the whole setpoint together, as ARIA's state reflector does.
                 self.stats.refreshes += 1
-                for c in refresh:
+                for c in self._refresh_commands():
                     self._send(c, now)
         elif now >= self._last_tx + self.keepalive_s:
             self.stats.pulses += 1
