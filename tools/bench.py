@@ -13,6 +13,7 @@ BENCHES: dict[str, tuple[str, str, str]] = {
     "emulator": ("p3dx.tools.bench_emulator", "run", "lock-step emulator speed, 3 and 100 robots"),
     "driver": ("p3dx.tools.bench_driver", "run", "SIP-to-command latency on ptys, CPU use"),
     "control": ("p3dx.tools.bench_control", "run", "one control step for 3..10,000 robots"),
+    "mission": ("p3dx.tools.bench_mission", "run", "the mission step in a lock-step run"),
     "fleet": ("p3dx.tools.bench_fleet", "run", "leader-state latency over Zenoh"),
     "ros2": ("p3dx.tools.bench_ros2", "run", "ROS 2 bridge: SIP to odom, cmd_vel to VEL, CPU"),
 }
