@@ -62,12 +62,18 @@ from cyclonedds.util import duration  # noqa: E402
 from p3dx.emulator import RobotSpec, Server, World  # noqa: E402
 from p3dx.emulator.firmware import beam_range  # noqa: E402
 from p3dx.params import builtin_params  # noqa: E402
+from p3dx.ros2.xtypes import build_like_rosidl  # noqa: E402
 
 # 50, 55, … 225 (+0..+4: the bridge, the mission, the daemon, the wall, read-only); ROS allows
 # up to 232.
 # (A fixed domain let a concurrent run's peer readers show up as the mission's.)
 DOMAIN = 50 + 5 * (os.getpid() % 36)
 LOOPBACK = Path(__file__).resolve().parent.parent / "fixtures" / "ros2" / "loopback.xml"
+# The peer's types carry rosidl's XTypes type objects, as a real ROS 2 node's do (see below), whose
+# collection elements have no try-construct flag: Cyclone DDS 11 refuses those unless told.
+PEER_CONFIG = (LOOPBACK.as_uri() + ",<CycloneDDS><Domain Id=\"any\"><Compatibility>"
+               "<AllowInvalidTryConstruct>true</AllowInvalidTryConstruct>"
+               "</Compatibility></Domain></CycloneDDS>")
 WALL_X_M = 4.0  # a wall across the robot's path, seen by the front sonars
 PARAMS = builtin_params("p3dx-sh")
 
@@ -285,6 +291,15 @@ DEFAULT = ros_qos()
 SENSOR = ros_qos(reliable=False, depth=5)
 TF_STATIC = ros_qos(depth=1, transient_local=True)
 
+# The XTypes flags of a real ROS 2 node's types: rosidl's type support writes the element flags
+# of arrays and sequences as 0 where Cyclone's binding writes TRY_CONSTRUCT1, so the identifiers
+# of Odometry, PointCloud2, … differ; Cyclone 11 then fails to find Odometry assignable (measured)
+# and never matches. Built as rosidl builds them, the peer's independent layouts give the same
+# identifiers as a real node's when, and only when, they are the same layouts.
+build_like_rosidl([Bool, UInt8, Odometry, TFMessage, PointCloud2, BatteryState, Twist,
+                   PathMsg, PoseArray, PoseStamped, ParticipantEntitiesInfo,
+                   ParticipantEntitiesInfoHumble])
+
 # ---------------------------------------------------------------------------------------------
 # The set-up: emulator in a thread, bridge in a child process, the peer here
 
@@ -344,7 +359,7 @@ MISSION_S = 60.0  # longer than the tests take: the last test interrupts it
 
 @pytest.fixture(scope="module")
 def loopback() -> None:
-    os.environ["CYCLONEDDS_URI"] = LOOPBACK.as_uri()  # before this process's first participant
+    os.environ["CYCLONEDDS_URI"] = PEER_CONFIG  # before this process's first participant
 
 
 @pytest.fixture(scope="module")
@@ -651,7 +666,7 @@ def test_nan_huge_values_and_a_1khz_flood_never_pass_the_limits(bench: Bench) ->
     flood = subprocess.Popen(
         [sys.executable, "-c", FLOOD_PEER, str(Path(__file__).parent), str(DOMAIN)],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-        env=dict(os.environ, CYCLONEDDS_URI=LOOPBACK.as_uri()))
+        env=dict(os.environ, CYCLONEDDS_URI=PEER_CONFIG))
     while flood.poll() is None:
         u, w = bench.true_speed()
         worst_u, worst_w = max(worst_u, abs(u)), max(worst_w, abs(w))

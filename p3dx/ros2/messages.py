@@ -7,6 +7,9 @@ the discovery info). A DDS reader refuses a writer whose type differs in any fie
 kept literal: ``float64[36]`` is an array, ``T[]`` a sequence. All are final structs, which Cyclone
 serialises as XCDR1, the only representation rmw_cyclonedds_cpp accepts. ``.msg`` constants are
 not on the wire; the few we use are module constants here.
+
+Their XTypes type identifiers are made equal to rosidl's once, at import (`p3dx.ros2.xtypes`:
+Fast DDS 3 matches endpoints by those identifiers).
 """
 
 # No `from __future__ import annotations`: Cyclone resolves the field types at run time.
@@ -24,11 +27,13 @@ from cyclonedds.idl.types import (
     uint32,
 )
 
+from p3dx.ros2.xtypes import build_like_rosidl
+
 __all__ = [
     "Time", "Header", "Bool", "UInt8",
-    "Vector3", "Point", "Quaternion", "Pose", "PoseWithCovariance", "Twist",
+    "Vector3", "Point", "Quaternion", "Pose", "PoseWithCovariance", "Twist", "TwistStamped",
     "TwistWithCovariance", "Transform", "TransformStamped", "PoseStamped", "PoseArray",
-    "Odometry", "Path", "TFMessage", "PointField", "PointCloud2", "BatteryState",
+    "Odometry", "Path", "TFMessage", "PointField", "PointCloud2", "BatteryState", "Log",
     "NodeEntitiesInfo16", "ParticipantEntitiesInfo16", "NodeEntitiesInfo24",
     "ParticipantEntitiesInfo24",
 ]
@@ -104,6 +109,12 @@ class PoseWithCovariance(IdlStruct, typename="geometry_msgs::msg::dds_::PoseWith
 class Twist(IdlStruct, typename="geometry_msgs::msg::dds_::Twist_"):
     linear: Vector3 = field(default_factory=Vector3)
     angular: Vector3 = field(default_factory=Vector3)
+
+
+@dataclass
+class TwistStamped(IdlStruct, typename="geometry_msgs::msg::dds_::TwistStamped_"):
+    header: Header = field(default_factory=Header)
+    twist: Twist = field(default_factory=Twist)
 
 
 @dataclass
@@ -212,6 +223,23 @@ class BatteryState(IdlStruct, typename="sensor_msgs::msg::dds_::BatteryState_"):
     serial_number: str = ""
 
 
+# rcl_interfaces: what /rosout carries -------------------------------------------------------
+
+# rcl_interfaces/Log levels (the .msg's byte constants)
+LOG_DEBUG, LOG_INFO, LOG_WARN, LOG_ERROR, LOG_FATAL = 10, 20, 30, 40, 50
+
+
+@dataclass
+class Log(IdlStruct, typename="rcl_interfaces::msg::dds_::Log_"):
+    stamp: Time = field(default_factory=Time)
+    level: uint8 = 0
+    name: str = ""
+    msg: str = ""
+    file: str = ""
+    function: str = ""
+    line: uint32 = 0
+
+
 # rmw_dds_common: what `ros2 node list` reads ------------------------------------------------
 # Gid is `char[24] data` up to Humble and `char[16] data` from Iron on (rmw_dds_common 2.0).
 # IDL `char` is one byte on the wire; uint8 carries the same bytes and accepts 0..255.
@@ -254,3 +282,9 @@ class ParticipantEntitiesInfo24(
         IdlStruct, typename="rmw_dds_common::msg::dds_::ParticipantEntitiesInfo_"):
     gid: Gid24 = field(default_factory=Gid24)
     node_entities_info_seq: sequence[NodeEntitiesInfo24] = field(default_factory=list)
+
+
+# At import, before any Topic of them exists: rosidl's XTypes identifiers (p3dx.ros2.xtypes).
+build_like_rosidl([Bool, UInt8, Odometry, Path, PoseArray, PoseStamped, TFMessage, PointCloud2,
+                   BatteryState, Twist, TwistStamped, Log, ParticipantEntitiesInfo16,
+                   ParticipantEntitiesInfo24])

@@ -39,7 +39,7 @@ from cyclonedds.core import (
     ViewState,
     WaitSet,
 )
-from cyclonedds.domain import DomainParticipant
+from cyclonedds.domain import Domain, DomainParticipant
 from cyclonedds.pub import DataWriter
 from cyclonedds.sub import DataReader
 from cyclonedds.topic import Topic
@@ -49,6 +49,7 @@ from p3dx.driver import RobotState
 from p3dx.errors import InputError
 from p3dx.ros2 import maps as M
 from p3dx.ros2 import messages as R
+from p3dx.ros2 import typehash
 from p3dx.ros2.maps import DEFAULT_DISTRO, DISTROS, MAX_DOMAIN_ID
 
 __all__ = ["DEFAULT_DISTRO", "DISTROS", "MAX_DOMAIN_ID", "Node", "Ros2ConfigError", "Ros2Context",
@@ -107,13 +108,44 @@ QOS_CMD_VEL = qos(reliable=False, depth=10)  # a best-effort reader matches ever
 QOS_DISCOVERY = qos(depth=1, transient_local=True)
 
 
+def with_type_hash(profile: Qos, data_type: type) -> Qos:
+    """``profile`` with the endpoint USER_DATA ``typehash=RIHS01_…;`` of ``data_type`` (as the
+    RMWs announce it since Jazzy: ``ros2 topic info -v`` shows it, rosbag2 records it)."""
+    return profile + Qos(Policy.Userdata(typehash.user_data(data_type.__idl_typename__)))
+
+
 class Ros2ConfigError(InputError):
     """Cyclone DDS refused its configuration (``CYCLONEDDS_URI``): exit status 2."""
+
+
+# Our types carry rosidl's XTypes identifiers (p3dx.ros2.xtypes), whose collection elements have
+# no try-construct flag; Cyclone DDS 11 refuses such a type unless told to allow it. Cyclone
+# takes its configuration from CYCLONEDDS_URI only when a domain is made without one, so the
+# user's CYCLONEDDS_URI goes first and this fragment is added to it.
+_ALLOW_ROSIDL_TYPES = ("<CycloneDDS><Domain Id=\"any\"><Compatibility>"
+                       "<AllowInvalidTryConstruct>true</AllowInvalidTryConstruct>"
+                       "</Compatibility></Domain></CycloneDDS>")
+_domains: dict[int, Domain] = {}  # one per domain id and process, kept for the process's life
+_domains_lock = threading.Lock()
+
+
+def domain_config(env: Mapping[str, str] = os.environ) -> str:
+    """The Cyclone DDS configuration of our domains: ``CYCLONEDDS_URI`` (if set), then the
+    fragment that accepts rosidl's type identifiers."""
+    uri = env.get("CYCLONEDDS_URI", "").strip()
+    return f"{uri},{_ALLOW_ROSIDL_TYPES}" if uri else _ALLOW_ROSIDL_TYPES
+
+
+def _domain(domain: int, env: Mapping[str, str]) -> None:
+    with _domains_lock:
+        if domain not in _domains:
+            _domains[domain] = Domain(domain, domain_config(env))
 
 
 def _participant(domain: int, env: Mapping[str, str] = os.environ) -> DomainParticipant:
     """The context's participant; its USER_DATA ``enclave=/;`` makes the RMWs list it."""
     try:
+        _domain(domain, env)
         return DomainParticipant(domain, qos=Qos(Policy.Userdata(b"enclave=/;")))
     except DDSException as exc:
         uri = env.get("CYCLONEDDS_URI", "").strip()
@@ -142,9 +174,11 @@ class Ros2Context:
         info_type = (R.ParticipantEntitiesInfo24 if self._gid_size == 24
                      else R.ParticipantEntitiesInfo16)
         # Not under rt/: the RMWs' own topic (avoid_ros_namespace_conventions).
+        # Its type hash exists from Iron on (Humble's 24-byte Gid is another type, and Humble
+        # has no type hashes).
         self._info_writer = DataWriter(
             self.participant, Topic(self.participant, "ros_discovery_info", info_type),
-            qos=QOS_DISCOVERY)
+            qos=QOS_DISCOVERY if self._gid_size == 24 else with_type_hash(QOS_DISCOVERY, info_type))
         self._closed = False
 
     def topic(self, name: str, data_type: type) -> Topic:
@@ -215,7 +249,7 @@ class Node:
     def publisher(self, topic: str, data_type: type, profile: Qos = QOS_DEFAULT) -> DataWriter:
         ctx = self.context
         w = DataWriter(ctx.participant, ctx.topic(M.dds_topic(self.namespace, topic), data_type),
-                       qos=profile)
+                       qos=with_type_hash(profile, data_type))
         self.writers.append(w)
         return w
 
@@ -223,7 +257,7 @@ class Node:
                      profile: Qos = QOS_DEFAULT) -> DataReader:
         ctx = self.context
         r = DataReader(ctx.participant, ctx.topic(M.dds_topic(self.namespace, topic), data_type),
-                       qos=profile)
+                       qos=with_type_hash(profile, data_type))
         self.readers.append(r)
         return r
 
