@@ -19,6 +19,7 @@ robots and peers.
 import json
 import math
 import os
+import re
 import signal
 import struct
 import subprocess
@@ -464,23 +465,29 @@ PUBLISHED = {  # ROS topic -> (DDS type, durability), as a ROS 2 driver node off
     "rt/r1/stall": ("std_msgs::msg::dds_::Bool_", "Volatile"),
     "ros_discovery_info": ("rmw_dds_common::msg::dds_::ParticipantEntitiesInfo_",
                            "TransientLocal"),
+    "rt/rosout": ("rcl_interfaces::msg::dds_::Log_", "TransientLocal"),
 }
-SUBSCRIBED = {
-    "rt/r1/cmd_vel": "geometry_msgs::msg::dds_::Twist_",
-    "rt/r1/enable_motors": "std_msgs::msg::dds_::Bool_",
-    "rt/r1/e_stop": "std_msgs::msg::dds_::Bool_",
+SUBSCRIBED = {  # (ROS topic, DDS type): cmd_vel as Twist and as TwistStamped
+    ("rt/r1/cmd_vel", "geometry_msgs::msg::dds_::Twist_"),
+    ("rt/r1/cmd_vel", "geometry_msgs::msg::dds_::TwistStamped_"),
+    ("rt/r1/enable_motors", "std_msgs::msg::dds_::Bool_"),
+    ("rt/r1/e_stop", "std_msgs::msg::dds_::Bool_"),
 }
+TYPE_HASH = re.compile(rb"typehash=RIHS01_[0-9a-f]{64};")  # the RMWs' endpoint USER_DATA
 
 
-def endpoints(bench: Bench, builtin: Any, names: set[str]) -> dict[str, Any]:
+def endpoints(bench: Bench, builtin: Any, names: set[Any], by_type: bool = False
+              ) -> dict[Any, Any]:
+    """The bridge's endpoints by topic name (or by (name, type) with ``by_type``)."""
     reader = BuiltinDataReader(bench.dp, builtin)
     me = bench.dp.guid
-    found: dict[str, Any] = {}
+    found: dict[Any, Any] = {}
 
     def more() -> bool:
         for s in reader.take(N=256):
-            if getattr(s, "participant_key", me) != me and s.topic_name in names:
-                found[s.topic_name] = s
+            key = (s.topic_name, s.type_name) if by_type else s.topic_name
+            if getattr(s, "participant_key", me) != me and key in names:
+                found[key] = s
         return set(found) == names
 
     wait_for(more, 5.0, 0.05)
@@ -499,11 +506,16 @@ def test_every_topic_has_its_ros_name_type_and_a_qos_ros_readers_match(bench: Be
         rep = ep.qos[Policy.DataRepresentation]
         assert rep is None or (rep.use_cdrv0_representation
                                and not rep.use_xcdrv2_representation), name
-    subs = endpoints(bench, BuiltinTopicDcpsSubscription, set(SUBSCRIBED))
-    assert {n: s.type_name for n, s in subs.items()} == SUBSCRIBED
-    # cmd_vel: best effort, so a best-effort joystick publisher matches as well as teleop's
-    assert subs["rt/r1/cmd_vel"].qos[Policy.Reliability] == Policy.Reliability.BestEffort
-    assert isinstance(subs["rt/r1/e_stop"].qos[Policy.Reliability], Policy.Reliability.Reliable)
+        assert TYPE_HASH.fullmatch(ep.qos[Policy.Userdata].data), name
+    subs = endpoints(bench, BuiltinTopicDcpsSubscription, SUBSCRIBED, by_type=True)
+    assert set(subs) == SUBSCRIBED
+    for key, ep in subs.items():
+        assert TYPE_HASH.fullmatch(ep.qos[Policy.Userdata].data), key
+        if key[0] == "rt/r1/cmd_vel":
+            # best effort, so a best-effort joystick publisher matches as well as teleop's
+            assert ep.qos[Policy.Reliability] == Policy.Reliability.BestEffort, key
+    e_stop = subs[("rt/r1/e_stop", "std_msgs::msg::dds_::Bool_")]
+    assert isinstance(e_stop.qos[Policy.Reliability], Policy.Reliability.Reliable)
     assert bench.ready == {"ready": True, "namespace": "/r1", "domain": DOMAIN,
                            "ros_distro": "jazzy", "node": "/r1/p3dx", "commands": True}
 
@@ -586,7 +598,7 @@ def test_ros_discovery_info_names_the_node_and_its_endpoints(bench: Bench) -> No
     assert bytes(info.gid.data) == odom.participant_key.bytes
     node = nodes[("/r1", "p3dx")]
     assert odom.key.bytes in {bytes(g.data) for g in node.writer_gid_seq}
-    assert len(node.reader_gid_seq) == 3 and len(node.writer_gid_seq) == 9
+    assert len(node.reader_gid_seq) == 4 and len(node.writer_gid_seq) == 10
 
 
 def test_cmd_vel_drives_the_robot_and_silence_stops_it(bench: Bench) -> None:

@@ -9,6 +9,7 @@ float64 from the start of the payload).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import struct
 from itertools import pairwise
@@ -24,6 +25,7 @@ from p3dx.ros2 import messages as R
 
 PARAMS = builtin_params("p3dx-sh")
 LIMITS = Limits.from_params(PARAMS)
+HALF_AXLE = PARAMS.half_axle_m
 FRAMES = M.Frames.for_namespace("r1")
 
 finite = st.floats(-1e6, 1e6, allow_nan=False)
@@ -178,15 +180,36 @@ def test_discovery_gid_layouts_differ_by_distribution() -> None:
 @example(0.0, math.inf)
 @example(1e308, -1e308)
 def test_twist_never_exceeds_the_limits(vx: float, wz: float) -> None:
-    vel = M.twist_to_velocity(vx, wz, LIMITS)
+    vel = M.twist_to_velocity(vx, wz, LIMITS, HALF_AXLE)
+    wheel = abs(vel.v) + abs(vel.w) * HALF_AXLE
     assert abs(vel.v) <= LIMITS.trans_vel_max_mps and abs(vel.w) <= LIMITS.rot_vel_max_radps
+    assert wheel <= LIMITS.trans_vel_top_mps * (1 + 1e-12)
     if not (math.isfinite(vx) and math.isfinite(wz)):
         assert (vel.v, vel.w, vel.rejected) == (0.0, 0.0, True)
-    elif abs(vx) <= LIMITS.trans_vel_max_mps and abs(wz) <= LIMITS.rot_vel_max_radps:
+    elif (abs(vx) <= LIMITS.trans_vel_max_mps and abs(wz) <= LIMITS.rot_vel_max_radps
+          and abs(vx) + abs(wz) * HALF_AXLE <= LIMITS.trans_vel_top_mps):
         assert (vel.v, vel.w, vel.clamped) == (vx, wz, False)
     else:
+        # one factor for both: the arc (the ratio of v to w) is the one asked for
         assert vel.clamped
-        assert math.copysign(1.0, vel.v) == math.copysign(1.0, vx) or vel.v == 0.0
+        assert vel.v * vx >= 0.0 and vel.w * wz >= 0.0
+        if all(1e-100 < abs(a) < 1e100 for a in (vx, wz)):  # no under- or overflow
+            assert vel.v / vx == pytest.approx(vel.w / wz, rel=1e-9)
+
+
+def test_a_huge_turning_twist_keeps_its_arc_and_the_outer_wheel_at_its_top() -> None:
+    """Twist(10, 100): clamped apart it was 1.2 m/s and 300 deg/s, an outer wheel at 2.1 m/s."""
+    vel = M.twist_to_velocity(10.0, 100.0, LIMITS, HALF_AXLE)
+    assert vel.v / vel.w == pytest.approx(0.1)
+    # the nearest limit is reached, none is passed
+    lim = LIMITS
+    use = (vel.v / lim.trans_vel_max_mps, vel.w / lim.rot_vel_max_radps,
+           (vel.v + vel.w * HALF_AXLE) / lim.trans_vel_top_mps)
+    assert max(use) == pytest.approx(1.0)
+    slow = dataclasses.replace(lim, trans_vel_top_mps=1.2)  # a robot's CONFIG: 1.2 m/s wheels
+    vel = M.twist_to_velocity(10.0, 100.0, slow, HALF_AXLE)
+    assert vel.v / vel.w == pytest.approx(0.1)
+    assert vel.v + vel.w * HALF_AXLE == pytest.approx(1.2)
 
 
 arrivals = st.lists(st.tuples(st.floats(0.0, 0.05), finite, finite), min_size=1, max_size=60)
@@ -206,8 +229,8 @@ def test_gate_spaces_commands_and_the_latest_twist_wins(seq: list) -> None:
                 sent_at.append(deadline)
                 sent.append(vel)
         now += dt
-        last = M.twist_to_velocity(vx, wz, LIMITS)
-        vel = gate.twist(vx, wz, LIMITS, now)
+        last = M.twist_to_velocity(vx, wz, LIMITS, HALF_AXLE)
+        vel = gate.twist(vx, wz, LIMITS, HALF_AXLE, now)
         if vel is not None:
             sent_at.append(now)
             sent.append(vel)
@@ -226,15 +249,16 @@ def test_gate_spaces_commands_and_the_latest_twist_wins(seq: list) -> None:
 
 def test_gate_refuses_while_estopped_and_when_not_accepting() -> None:
     gate = M.CommandGate()
-    assert gate.twist(0.2, 0.0, LIMITS, 0.0) == M.Velocity(0.2, 0.0)
-    gate.twist(0.3, 0.0, LIMITS, 0.001)  # waits for its slot
+    assert gate.twist(0.2, 0.0, LIMITS, HALF_AXLE, 0.0) == M.Velocity(0.2, 0.0)
+    gate.twist(0.3, 0.0, LIMITS, HALF_AXLE, 0.001)  # waits for its slot
     gate.set_estop(True)
     assert gate.next_deadline() == math.inf  # the waiting command was dropped
-    assert gate.twist(0.3, 0.0, LIMITS, 1.0) is None
+    assert gate.twist(0.3, 0.0, LIMITS, HALF_AXLE, 1.0) is None
     gate.set_estop(False)
-    assert gate.twist(0.3, 0.0, LIMITS, 2.0) == M.Velocity(0.3, 0.0)
+    assert gate.twist(0.3, 0.0, LIMITS, HALF_AXLE, 2.0) == M.Velocity(0.3, 0.0)
     mission = M.CommandGate(accept=False)
-    assert mission.twist(0.3, 0.0, LIMITS, 0.0) is None and mission.counters.refused == 1
+    assert mission.twist(0.3, 0.0, LIMITS, HALF_AXLE, 0.0) is None
+    assert mission.counters.refused == 1
 
 
 # -- the daemon config's `ros2:` section -------------------------------------------------------
@@ -372,3 +396,42 @@ def test_a_daemon_with_a_bad_ros_domain_id_exits_2_before_connecting(tmp_path) -
         where = f"{path}: " if command[0] == "daemon" else ""
         assert (got.returncode, got.stderr) == (
             2, f"p3dx {command[0]}: {where}ROS_DOMAIN_ID: expected an integer, got 'lab'\n")
+
+
+# -- odometry covariance -----------------------------------------------------------------------
+
+def test_pose_variance_grows_with_the_path_and_the_turning_and_the_twists_is_constant() -> None:
+    model = M.OdomCovarianceModel(xy_per_m=1e-3, yaw_per_m=2e-3, yaw_per_rad=4e-3, v=1e-4,
+                                  w=2e-4)
+    cov = M.OdomCovariance(model)
+    cov.update(0.0, 0.0, 0.0)
+    assert cov.pose()[0] == 0.0 and cov.pose()[35] == 0.0
+    for k in range(1, 11):  # 1 m straight, then a quarter turn on the spot
+        cov.update(0.1 * k, 0.0, 0.0)
+    for k in range(1, 11):
+        cov.update(1.0, 0.0, math.pi / 20 * k)
+    pose = cov.pose()
+    assert pose[0] == pose[7] == pytest.approx(1e-3)  # x, y: 1 m
+    assert pose[35] == pytest.approx(2e-3 + 4e-3 * math.pi / 2)  # yaw
+    assert pose[14] == pose[21] == pose[28] == M.UNOBSERVED_VARIANCE
+    assert sum(pose) - sum(pose[7 * i] for i in range(6)) == 0.0  # diagonal
+    twist = cov.twist()
+    assert twist[0] == 1e-4 and twist[35] == 2e-4
+    odom = M.odometry(make_state(), M.Frames.for_namespace("r1"), 0.0, cov)
+    assert list(odom.pose.covariance) == pose and list(odom.twist.covariance) == twist
+
+
+def test_a_turn_across_pi_counts_its_real_angle() -> None:
+    cov = M.OdomCovariance(M.OdomCovarianceModel(yaw_per_rad=1.0))
+    cov.update(0.0, 0.0, math.pi - 0.05)
+    cov.update(0.0, 0.0, -math.pi + 0.05)
+    assert cov.turned_rad == pytest.approx(0.1)
+
+
+@pytest.mark.parametrize(("text", "message"), [
+    ("xy=1", "KEY=VARIANCE"), ("v", "KEY=VARIANCE"), ("w=abc", "w: expected a number"),
+    ("v=-1", "v: expected a variance >= 0"), ("v=nan", "v: expected a variance >= 0")])
+def test_bad_covariance_models_name_the_key(text: str, message: str) -> None:
+    with pytest.raises(ValueError, match=message):
+        M.OdomCovarianceModel.parse(text)
+    assert M.OdomCovarianceModel.parse("") == M.OdomCovarianceModel()

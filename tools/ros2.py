@@ -36,6 +36,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "(no cmd_vel, enable_motors or e_stop subscription)")
     p.add_argument("--enable-motors", action="store_true",
                    help="enable the motors at start (default: off until enable_motors true)")
+    p.add_argument("--odom-covariance", default="", metavar="KEY=VAR,…",
+                   help="odometry's covariance model (variances): xy_per_m, yaw_per_m, "
+                        "yaw_per_rad (growth per metre travelled / radian turned), v, w "
+                        "(velocities); e.g. xy_per_m=1e-3 (default: a Pioneer on a floor, "
+                        "see the README)")
     p.add_argument("--duration", type=float, default=None, metavar="S",
                    help="serve for S seconds, then stop (default: until Ctrl-C)")
     p.add_argument("--timeout", type=float, default=12.0,
@@ -63,6 +68,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         namespace = maps.check_namespace(args.namespace)
         domain = domain_id(args.domain)
+        covariance = maps.OdomCovarianceModel.parse(args.odom_covariance)
     except ValueError as exc:
         raise ToolError(str(exc)) from None
     if args.duration is not None and not args.duration > 0:
@@ -87,7 +93,8 @@ def run(args: argparse.Namespace) -> int:
                 raise ToolError(str(exc)) from None
             try:
                 node = RobotNode(context, robot, namespace,
-                                 accept_commands=not args.read_only)
+                                 accept_commands=not args.read_only,
+                                 odom_covariance=covariance)
                 try:
                     if args.enable_motors:
                         robot.enable_motors()

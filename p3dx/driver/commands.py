@@ -1,5 +1,5 @@
-"""The driver's commands: the motion setpoint (what the keep-alive refreshes), clamping to the
-limits in force, and every client command a program may send.
+"""The driver's commands: the motion setpoint (what the keep-alive refreshes), scaling to the
+limits in force (the arc kept: `scale_to_limits`), and every client command a program may send.
 
 A mixin of `p3dx.driver.DriverCore`: it reads and writes the core's setpoint and output
 buffer; the timers that refresh and time out the setpoint stay in the core.
@@ -24,6 +24,25 @@ _DEG = math.pi / 180.0
 # VEL2 sets both. Refreshed every keep-alive period: VEL, RVEL, HEAD, VEL2 (not MOVE).
 _Trans = tuple[str, Any] | None
 _Rot = tuple[str, int] | None
+
+
+def scale_to_limits(v: float, w: float, *, v_max: float, w_max: float, wheel_max: float,
+                    half_axle: float) -> tuple[float, float]:
+    """(v, w) scaled by one factor so that |v| <= v_max, |w| <= w_max and neither wheel
+    (v -+ w * half_axle) exceeds ``wheel_max``: the commanded arc (radius v / w) is kept. Clamping
+    v and w apart would bend it: Twist(10 m/s, 100 rad/s) became 1.2 m/s and 300 deg/s, an outer
+    wheel at 2.1 m/s (the wheels' top is 1.2). ValueError for a value that is not finite."""
+    if not (math.isfinite(v) and math.isfinite(w)):
+        raise ValueError(f"velocity must be finite numbers, got {v!r}, {w!r}")
+    scale = 1.0
+    if abs(v) > v_max:
+        scale = v_max / abs(v)
+    if abs(w) * scale > w_max:
+        scale = w_max / abs(w)
+    wheel = abs(v) + abs(w) * half_axle
+    if wheel * scale > wheel_max:
+        scale = wheel_max / wheel
+    return (v, w) if scale == 1.0 else (v * scale, w * scale)
 
 
 class Commands:
@@ -76,10 +95,10 @@ class Commands:
         t = self._ready(now)
         if t is None:
             return False
-        lim = self.limits
-        assert lim is not None
-        vc = self._clamp(v, lim.trans_vel_max_mps)
-        wc = self._clamp(w, lim.rot_vel_max_radps)
+        lim, params = self.limits, self.params
+        assert lim is not None and params is not None
+        vc, wc = scale_to_limits(v, w, v_max=lim.trans_vel_max_mps, w_max=lim.rot_vel_max_radps,
+                                 wheel_max=lim.trans_vel_top_mps, half_axle=params.half_axle_m)
         if vc != v or wc != w:
             self.stats.clamped += 1
         mm = round(vc * 1000.0)

@@ -20,6 +20,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 from p3dx.driver import Limits, RobotState
+from p3dx.driver_commands import scale_to_limits
 from p3dx.params import RobotParams
 from p3dx.ros2.messages import (
     POINTFIELD_FLOAT32,
@@ -176,19 +177,106 @@ def quaternion_yaw(q: Quaternion) -> float:
 
 # -- robot state → messages -----------------------------------------------------------------
 
-def odometry(state: RobotState, frames: Frames, t_s: float) -> Odometry:
-    """``nav_msgs/Odometry`` of a SIP: pose (axle centre) in ``odom``, twist in ``base_link``.
+# Variance of what a planar robot's odometry does not observe (z, roll, pitch): large, so that a
+# fuser (robot_localization) gives it no weight, as ROS's diff-drive drivers publish it.
+UNOBSERVED_VARIANCE = 1e6
 
-    Covariance: not estimated, all zero (as RosAria): dead reckoning has no measured
-    uncertainty here; a consumer that needs one must supply its own model.
+
+@dataclass(frozen=True, slots=True)
+class OdomCovarianceModel:
+    """How uncertain dead reckoning is, for the covariances of ``nav_msgs/Odometry``.
+
+    The pose is a random walk: its variance grows with the path. x and y each by ``xy_per_m``
+    (m^2 per metre travelled, no cross term), yaw by ``yaw_per_m`` (rad^2 per metre) plus
+    ``yaw_per_rad`` (rad^2 per radian turned). The twist's variances are constant: ``v``
+    ((m/s)^2) and ``w`` ((rad/s)^2). z, roll and pitch are not observed (`UNOBSERVED_VARIANCE`).
+    The defaults are a Pioneer's on a floor: 2 cm per metre (1 sigma), about 1 degree per
+    metre and 1 degree per radian turned, 1 cm/s and 1 deg/s on the velocities. Measure your
+    own robot's (drive a known square, compare) and give them with ``--odom-covariance``.
     """
+
+    xy_per_m: float = 4e-4
+    yaw_per_m: float = 3e-4
+    yaw_per_rad: float = 3e-4
+    v: float = 1e-4
+    w: float = 3e-4
+
+    @classmethod
+    def parse(cls, text: str) -> OdomCovarianceModel:
+        """``'xy_per_m=1e-3,w=1e-4'`` (the rest default). ValueError names the key."""
+        values: dict[str, float] = {}
+        names = [f for f in cls.__slots__]  # type: ignore[attr-defined]
+        for item in filter(None, (t.strip() for t in text.split(","))):
+            key, sep, value = item.partition("=")
+            key = key.strip()
+            if not sep or key not in names:
+                raise ValueError(f"{item!r}: expected KEY=VARIANCE with KEY one of "
+                                 f"{', '.join(names)}")
+            try:
+                number = float(value)
+            except ValueError:
+                raise ValueError(f"{key}: expected a number, got {value.strip()!r}") from None
+            if not (math.isfinite(number) and number >= 0.0):
+                raise ValueError(f"{key}: expected a variance >= 0, got {value.strip()}")
+            values[key] = number
+        return cls(**values)
+
+
+class OdomCovariance:
+    """The growing pose variance of one robot's odometry (`OdomCovarianceModel`), fed each
+    SIP's pose: the path length and the turning are summed from the pose steps."""
+
+    def __init__(self, model: OdomCovarianceModel) -> None:
+        self.model = model
+        self.distance_m = 0.0
+        self.turned_rad = 0.0
+        self._last: tuple[float, float, float] | None = None
+
+    def update(self, x: float, y: float, yaw: float) -> None:
+        if self._last is not None:
+            x0, y0, yaw0 = self._last
+            self.distance_m += math.hypot(x - x0, y - y0)
+            self.turned_rad += abs(math.remainder(yaw - yaw0, math.tau))
+        self._last = (x, y, yaw)
+
+    def pose(self) -> list[float]:
+        """The row-major 6 x 6 covariance of (x, y, z, roll, pitch, yaw)."""
+        m = self.model
+        xy = m.xy_per_m * self.distance_m
+        yaw = m.yaw_per_m * self.distance_m + m.yaw_per_rad * self.turned_rad
+        return _diagonal((xy, xy, UNOBSERVED_VARIANCE, UNOBSERVED_VARIANCE,
+                          UNOBSERVED_VARIANCE, yaw))
+
+    def twist(self) -> list[float]:
+        """The 6 x 6 covariance of (vx, vy, vz, wx, wy, wz) in base_link; vy is 0 for a
+        differential drive (no slip sideways), known as well as vx is."""
+        m = self.model
+        return _diagonal((m.v, m.v, UNOBSERVED_VARIANCE, UNOBSERVED_VARIANCE,
+                          UNOBSERVED_VARIANCE, m.w))
+
+
+def _diagonal(values: tuple[float, ...]) -> list[float]:
+    out = [0.0] * 36
+    for i, value in enumerate(values):
+        out[7 * i] = value
+    return out
+
+
+def odometry(state: RobotState, frames: Frames, t_s: float,
+             covariance: OdomCovariance | None = None) -> Odometry:
+    """``nav_msgs/Odometry`` of a SIP: pose (axle centre) in ``odom``, twist in ``base_link``,
+    with the covariances of ``covariance`` (already updated with this state), or zeros."""
+    pose_cov = covariance.pose() if covariance is not None else [0.0] * 36
+    twist_cov = covariance.twist() if covariance is not None else [0.0] * 36
     return Odometry(
         header=Header(stamp=stamp(t_s), frame_id=frames.odom),
         child_frame_id=frames.base_link,
         pose=PoseWithCovariance(pose=Pose(position=Point(x=state.x, y=state.y, z=0.0),
-                                          orientation=yaw_quaternion(state.yaw))),
+                                          orientation=yaw_quaternion(state.yaw)),
+                                covariance=pose_cov),
         twist=TwistWithCovariance(twist=Twist(linear=Vector3(x=state.v),
-                                              angular=Vector3(z=state.w))),
+                                              angular=Vector3(z=state.w)),
+                                  covariance=twist_cov),
     )
 
 
@@ -275,15 +363,18 @@ class Velocity:
     rejected: bool = False  # the Twist was not finite: this is a stop
 
 
-def twist_to_velocity(linear_x: float, angular_z: float, limits: Limits) -> Velocity:
-    """A differential drive takes linear.x and angular.z; each is clamped to the working
-    maxima (``trans_vel_max_mps``, ``rot_vel_max_radps``). A NaN or infinite component means
-    a broken publisher: the answer is a stop, not the last good command."""
+def twist_to_velocity(linear_x: float, angular_z: float, limits: Limits,
+                      half_axle_m: float) -> Velocity:
+    """A differential drive takes linear.x and angular.z; both are scaled by one factor to the
+    working maxima (``trans_vel_max_mps``, ``rot_vel_max_radps``) and so that neither wheel
+    passes its top speed (``trans_vel_top_mps``, wheels ``half_axle_m`` from the centre), which
+    keeps the commanded arc (as the driver's `set_velocity` does). A NaN or infinite component
+    means a broken publisher: the answer is a stop, not the last good command."""
     if not (math.isfinite(linear_x) and math.isfinite(angular_z)):
         return Velocity(0.0, 0.0, rejected=True)
-    vmax, wmax = limits.trans_vel_max_mps, limits.rot_vel_max_radps
-    v = max(-vmax, min(vmax, linear_x))
-    w = max(-wmax, min(wmax, angular_z))
+    v, w = scale_to_limits(linear_x, angular_z, v_max=limits.trans_vel_max_mps,
+                           w_max=limits.rot_vel_max_radps, wheel_max=limits.trans_vel_top_mps,
+                           half_axle=half_axle_m)
     return Velocity(v, w, clamped=(v != linear_x or w != angular_z))
 
 
@@ -315,7 +406,7 @@ class CommandGate:
         self._pending: Velocity | None = None
         self._last_sent = -math.inf
 
-    def twist(self, linear_x: float, angular_z: float, limits: Limits,
+    def twist(self, linear_x: float, angular_z: float, limits: Limits, half_axle_m: float,
               now: float) -> Velocity | None:
         """A Twist arrived at ``now``: the command to send now, or None (it waits, or is
         refused)."""
@@ -324,7 +415,7 @@ class CommandGate:
         if self.estopped or not self.accept:
             c.refused += 1
             return None
-        vel = twist_to_velocity(linear_x, angular_z, limits)
+        vel = twist_to_velocity(linear_x, angular_z, limits, half_axle_m)
         c.rejected += vel.rejected
         c.clamped += vel.clamped
         if self._pending is not None:

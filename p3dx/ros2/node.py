@@ -51,6 +51,7 @@ from p3dx.ros2 import maps as M
 from p3dx.ros2 import messages as R
 from p3dx.ros2 import typehash
 from p3dx.ros2.maps import DEFAULT_DISTRO, DISTROS, MAX_DOMAIN_ID
+from p3dx.ros2.rosout import Rosout
 
 __all__ = ["DEFAULT_DISTRO", "DISTROS", "MAX_DOMAIN_ID", "Node", "Ros2ConfigError", "Ros2Context",
            "RobotNode", "distro_name", "domain_id", "qos"]
@@ -106,6 +107,7 @@ QOS_TF_STATIC = qos(depth=1, transient_local=True)  # a late listener still gets
 QOS_SENSOR_WRITER = qos(depth=5)  # reliable writers match both reliable and best-effort readers
 QOS_CMD_VEL = qos(reliable=False, depth=10)  # a best-effort reader matches every writer
 QOS_DISCOVERY = qos(depth=1, transient_local=True)
+QOS_ROSOUT = qos(depth=1000, transient_local=True)  # rcl's for /rosout: a late console sees it
 
 
 def with_type_hash(profile: Qos, data_type: type) -> Qos:
@@ -168,7 +170,7 @@ class Ros2Context:
         self.distro = distro
         self._gid_size = DISTROS[distro]
         self.participant = _participant(self.domain)
-        self._topics: dict[str, Topic] = {}
+        self._topics: dict[tuple[str, type], Topic] = {}
         self._nodes: list[Node] = []
         self._lock = threading.Lock()
         info_type = (R.ParticipantEntitiesInfo24 if self._gid_size == 24
@@ -182,10 +184,13 @@ class Ros2Context:
         self._closed = False
 
     def topic(self, name: str, data_type: type) -> Topic:
+        """The participant's topic ``name`` of ``data_type`` (one name may carry two types:
+        ``cmd_vel`` as Twist and as TwistStamped)."""
         with self._lock:
-            topic = self._topics.get(name)
+            topic = self._topics.get((name, data_type))
             if topic is None:
-                topic = self._topics[name] = Topic(self.participant, name, data_type)
+                topic = self._topics[(name, data_type)] = Topic(self.participant, name,
+                                                                data_type)
             return topic
 
     def node(self, name: str, namespace: str = "") -> Node:
@@ -278,8 +283,9 @@ class RobotNode:
     Publishes on every SIP (stamped with the SIP's arrival on the wall clock): ``odom``, ``/tf``
     (odom → base_link), ``sonar``, ``battery_state``, ``motors_state``, ``front_bumpers``,
     ``rear_bumpers`` and ``stall``; ``/tf_static`` (base_link → sonar_i) once, transient-local.
-    With ``accept_commands``, subscribes ``cmd_vel`` (geometry_msgs/Twist), ``enable_motors``
-    and ``e_stop`` (std_msgs/Bool; topics, not services: see the README for why).
+    With ``accept_commands``, subscribes ``cmd_vel`` (geometry_msgs/Twist and
+    geometry_msgs/TwistStamped at once), ``enable_motors`` and ``e_stop`` (std_msgs/Bool;
+    topics, not services: see the README for why). Its events go to ``/rosout``.
 
     ``robot`` is a connected `p3dx.Robot` (or anything with its ``on_state``, ``limits``,
     ``params``, ``set_velocity``, ``enable_motors``, ``disable_motors`` and ``e_stop``).
@@ -287,9 +293,17 @@ class RobotNode:
 
     def __init__(self, context: Ros2Context, robot: Any, namespace: str, *,
                  accept_commands: bool = True, node_name: str = "p3dx",
-                 min_command_interval_s: float = 0.02) -> None:
+                 min_command_interval_s: float = 0.02,
+                 odom_covariance: M.OdomCovarianceModel | None = None) -> None:
         self.robot = robot
         self.node = node = context.node(node_name, namespace)
+        self.covariance = M.OdomCovariance(odom_covariance or M.OdomCovarianceModel())
+        # /rosout: this node's events, and the driver's warnings about this robot
+        self.rosout = Rosout(node.publisher("/rosout", R.Log, QOS_ROSOUT),
+                             ".".join(filter(None, [*node.namespace.split("/"), node_name])),
+                             (f"{getattr(robot, 'name', namespace)}: ",))
+        logging.getLogger("p3dx.driver").addHandler(self.rosout)
+        self._was_clamped = self._was_rejected = self._told_refused = False
         self.frames = M.Frames.for_namespace(node.namespace)
         self.gate = M.CommandGate(min_command_interval_s, accept=accept_commands)
         # Robot times are monotonic; ROS stamps are wall-clock time.
@@ -315,13 +329,16 @@ class RobotNode:
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         if accept_commands:
+            # cmd_vel as Twist (teleop, Jazzy's navigation2) and as TwistStamped (Kilted's
+            # navigation2, enable_stamped_cmd_vel: true) at once: two DDS types on one topic
             self._cmd_vel = node.subscription("cmd_vel", R.Twist, QOS_CMD_VEL)
+            self._cmd_vel_stamped = node.subscription("cmd_vel", R.TwistStamped, QOS_CMD_VEL)
             self._enable = node.subscription("enable_motors", R.Bool)
             self._estop = node.subscription("e_stop", R.Bool)
             self._waitset = WaitSet(context.participant)
             self._wake = GuardCondition(context.participant)
             any_sample = SampleState.Any | ViewState.Any | InstanceState.Any
-            for reader in (self._cmd_vel, self._enable, self._estop):
+            for reader in (self._cmd_vel, self._cmd_vel_stamped, self._enable, self._estop):
                 self._waitset.attach(ReadCondition(reader, any_sample))
             self._waitset.attach(self._wake)
             self._thread = threading.Thread(target=self._commands, daemon=True,
@@ -329,6 +346,8 @@ class RobotNode:
             self._thread.start()
         robot.on_state(self._on_state)
         context.announce()
+        self.rosout.event(logging.INFO, "serving the robot as node " + M.ros_name(
+            node.namespace, node_name) + ("" if accept_commands else " (no command topics)"))
 
     # -- SIP → topics (the driver's reader thread) -------------------------------------------
 
@@ -339,7 +358,8 @@ class RobotNode:
         frames = self.frames
         try:
             # Odometry first: it is what a controller on the other side waits for.
-            self._odom.write(M.odometry(state, frames, t))
+            self.covariance.update(state.x, state.y, state.yaw)
+            self._odom.write(M.odometry(state, frames, t, self.covariance))
             if self.on_odom_published is not None:
                 self.on_odom_published(state, time.monotonic())
             self._tf.write(M.tf_message([M.odom_transform(state, frames, t)]))
@@ -370,39 +390,66 @@ class RobotNode:
 
     def _serve_commands(self, gate: M.CommandGate, robot: Any) -> None:
         for msg in _take_all(self._estop):
+            if bool(msg.data) != gate.estopped:
+                self.rosout.event(logging.WARN if msg.data else logging.INFO,
+                                  "e-stop from the network: latched until e_stop false"
+                                  if msg.data else "e-stop released from the network")
             gate.set_estop(bool(msg.data))
             if msg.data:
+                self._told_refused = False
                 robot.e_stop()
                 log.warning("%s: e-stop from the network (latched until e_stop false)",
                             self.node.namespace)
         for msg in _take_all(self._enable):
             if gate.estopped or not gate.accept:
                 gate.counters.refused += 1
+                self._refused("enable_motors")
             elif msg.data:
                 robot.enable_motors()
+                self.rosout.event(logging.INFO, "motors enabled from the network")
             else:
                 robot.disable_motors()
-        limits = robot.limits
-        for twist in _take_all(self._cmd_vel):
+                self.rosout.event(logging.INFO, "motors disabled from the network")
+        limits, params = robot.limits, robot.params
+        twists = _take_all(self._cmd_vel) + [m.twist for m in _take_all(self._cmd_vel_stamped)]
+        for twist in twists:
             now = time.monotonic()
             if limits is None:
                 gate.counters.refused += 1
                 continue
-            vel = gate.twist(twist.linear.x, twist.angular.z, limits, now)
+            refused = gate.counters.refused
+            vel = gate.twist(twist.linear.x, twist.angular.z, limits, params.half_axle_m, now)
+            if gate.counters.refused != refused:
+                self._refused("cmd_vel")
             if vel is not None:
                 self._send(vel, twist, now)
         vel = gate.due(time.monotonic())
         if vel is not None:
             self._send(vel, None, time.monotonic())
 
+    def _refused(self, what: str) -> None:
+        if not self._told_refused:  # once per latch, not per message
+            self._told_refused = True
+            self.rosout.event(logging.WARN, f"{what} refused: the e-stop is latched "
+                              "(publish e_stop false to release it)")
+
     def _send(self, vel: M.Velocity, twist: Any, t_taken: float) -> None:
         self.robot.set_velocity(vel.v, vel.w)
+        # told when it starts, not for every message of a burst
+        if vel.rejected and not self._was_rejected:
+            self.rosout.event(logging.WARN, "cmd_vel not finite (NaN or infinity): stopped")
+        if vel.clamped and not self._was_clamped:
+            self.rosout.event(logging.INFO, f"cmd_vel beyond the limits: scaled to "
+                              f"{vel.v:.3f} m/s, {vel.w:.3f} rad/s (the arc kept)")
+        self._was_rejected, self._was_clamped = vel.rejected, vel.clamped
         if self.on_command_sent is not None:
             self.on_command_sent(twist, t_taken, time.monotonic())
 
     def close(self) -> None:
         """Stop serving (the robot itself is closed by its owner)."""
         self._stop.set()
+        logging.getLogger("p3dx.driver").removeHandler(self.rosout)
+        self.rosout.event(logging.INFO, "stopped serving the robot")
         remove = getattr(self.robot, "remove_listener", None)
         if remove is not None:
             remove(self._on_state)
