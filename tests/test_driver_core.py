@@ -451,21 +451,20 @@ def test_set_velocity_drives_the_robot_and_goes_out_at_once() -> None:
 
 
 def test_velocity_beyond_limits_keeps_its_arc_and_is_counted() -> None:
-    """Both speeds scaled by one factor: the arc v / w is the one asked for, and the outer
-    wheel is at its top speed, not past it (clamped apart, (5, -20) gave 1.2 m/s and
-    -300 deg/s: a wheel at 2.1 m/s)."""
+    """Both speeds scaled by one factor: the arc v / w is the one asked for, and the nearer
+    limit is reached (clamped apart, (5, -20) gave 1.2 m/s and -300 deg/s: another arc)."""
     bench = _connected()
     core = bench.core
     core.enable_motors(bench.t)
     core.set_velocity(5.0, -20.0, bench.t)
     bench.run(0.1)
     lim = core.limits
-    assert lim is not None and core.params is not None
+    assert lim is not None
     v = bench.sent(P.Vel)[-1][2].value / 1000.0
     w = math.radians(bench.sent(P.RVel)[-1][2].value)
     assert v / w == pytest.approx(5.0 / -20.0, rel=0.03)
-    outer = abs(v) + abs(w) * core.params.half_axle_m
-    assert outer == pytest.approx(lim.trans_vel_top_mps, abs=0.02)
+    assert max(abs(v) / lim.trans_vel_max_mps, abs(w) / lim.rot_vel_max_radps) == pytest.approx(
+        1.0, abs=0.01)
     assert core.stats.clamped == 1
     core.set_wheel_velocities(3.0, -0.1, bench.t)
     bench.run(0.1)

@@ -60,20 +60,22 @@ def _distro(value: str | None) -> str:
 
 def run(args: argparse.Namespace) -> int:
     require("cyclonedds", "ros2")
-    from p3dx.driver import Robot
     from p3dx.params import ParamsError
     from p3dx.ros2 import maps
-    from p3dx.ros2.node import RobotNode, Ros2Context, domain_id
+    from p3dx.ros2.node import domain_id
+    from p3dx.ros2.serve import ServeOptions, serve
 
     try:
-        namespace = maps.check_namespace(args.namespace)
-        domain = domain_id(args.domain)
-        covariance = maps.OdomCovarianceModel.parse(args.odom_covariance)
+        options = ServeOptions(
+            url=args.url, namespace=maps.check_namespace(args.namespace),
+            domain=domain_id(args.domain), distro=_distro(args.ros_distro), params=args.params,
+            read_only=args.read_only, enable_motors=args.enable_motors,
+            connect_timeout_s=args.timeout,
+            odom_covariance=maps.OdomCovarianceModel.parse(args.odom_covariance))
     except ValueError as exc:
         raise ToolError(str(exc)) from None
     if args.duration is not None and not args.duration > 0:
         raise ToolError(f"--duration: expected a positive number of seconds, got {args.duration}")
-    distro = _distro(args.ros_distro)
     stop = threading.Event()
     received: list[int] = []
 
@@ -81,40 +83,22 @@ def run(args: argparse.Namespace) -> int:
         received.append(signum)
         stop.set()
 
+    def on_ready(ready: dict[str, Any]) -> None:
+        ns = options.namespace
+        takes = ("no command (--read-only)" if options.read_only else
+                 f"takes {maps.ros_name(ns, 'cmd_vel')} (Twist or TwistStamped), enable_motors, "
+                 "e_stop from anyone on the domain")
+        print(json.dumps(ready) if args.json else
+              f"p3dx ros2: {args.url} served as node {ready['node']} on DDS domain "
+              f"{ready['domain']} ({ready['ros_distro']}); topics {maps.ros_name(ns, 'odom')}, "
+              f"/tf …; {takes}", flush=True)
+
     # SIGINT and SIGTERM end the serving loop; the robot is then stopped and closed in order.
     previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
     try:
-        # DDS first: a bad CYCLONEDDS_URI is reported before the robot is touched.
-        with Ros2Context(domain, distro) as context:
-            try:
-                robot = Robot.connect(args.url, params=args.params, timeout=args.timeout,
-                                      name=namespace.replace("/", "_") or "robot")
-            except ParamsError as exc:
-                raise ToolError(str(exc)) from None
-            try:
-                node = RobotNode(context, robot, namespace,
-                                 accept_commands=not args.read_only,
-                                 odom_covariance=covariance)
-                try:
-                    if args.enable_motors:
-                        robot.enable_motors()
-                    node_name = f"/{namespace}/p3dx" if namespace else "/p3dx"
-                    ready = {"ready": True, "namespace": "/" + namespace, "domain": domain,
-                             "ros_distro": distro, "node": node_name,
-                             "commands": not args.read_only}
-                    takes = ("no command (--read-only)" if args.read_only else
-                             f"takes {maps.ros_name(namespace, 'cmd_vel')}, enable_motors, "
-                             "e_stop from anyone on the domain")
-                    print(json.dumps(ready) if args.json else
-                          f"p3dx ros2: {args.url} served as node {node_name} on DDS domain "
-                          f"{domain} ({distro}); topics {maps.ros_name(namespace, 'odom')}, "
-                          f"/tf …; {takes}", flush=True)
-                    stop.wait(args.duration)
-                finally:
-                    node.close()
-                counters = _counters(node)
-            finally:
-                robot.close()
+        counters = serve(options, stop, args.duration, on_ready)
+    except ParamsError as exc:
+        raise ToolError(str(exc)) from None
     finally:
         for sig, handler in previous.items():
             signal.signal(sig, handler)
@@ -127,19 +111,12 @@ def run(args: argparse.Namespace) -> int:
     return 128 + received[0] if received else 0
 
 
-def _counters(node: Any) -> dict[str, int]:
-    c = node.gate.counters
-    return {"received": c.received, "sent": c.sent, "clamped": c.clamped,
-            "rejected": c.rejected, "refused": c.refused, "coalesced": c.coalesced,
-            "publish_errors": node.publish_errors}
-
-
 def mission_fleet(fleet: Any, mission: Any) -> tuple[Any, Any]:
     """``p3dx run --ros2``: wrap a threaded fleet so that its robots, once connected, are served
     on ROS 2 (domain from ``ROS_DOMAIN_ID``, layout from ``ROS_DISTRO``), with the mission's
     reference and desired places. A lock-step run has no wall clock to serve on: refused."""
     require("cyclonedds", "ros2")
-    from p3dx.mission.runner import ThreadedFleet
+    from p3dx.fleet_run import ThreadedFleet
     from p3dx.ros2.mission import MissionBridge, Ros2Fleet
 
     if not isinstance(fleet, ThreadedFleet):

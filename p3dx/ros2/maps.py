@@ -20,7 +20,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 from p3dx.driver import Limits, RobotState
-from p3dx.driver_commands import scale_to_limits
+from p3dx.driver.commands import scale_to_limits
 from p3dx.params import RobotParams
 from p3dx.ros2.messages import (
     POINTFIELD_FLOAT32,
