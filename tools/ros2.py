@@ -40,7 +40,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="odometry's covariance model (variances): xy_per_m, yaw_per_m, "
                         "yaw_per_rad (growth per metre travelled / radian turned), v, w "
                         "(velocities); e.g. xy_per_m=1e-3 (default: a Pioneer on a floor, "
-                        "see the README)")
+                        "see docs/ros2.md)")
     p.add_argument("--duration", type=float, default=None, metavar="S",
                    help="serve for S seconds, then stop (default: until Ctrl-C)")
     p.add_argument("--timeout", type=float, default=12.0,
@@ -116,7 +116,7 @@ def mission_fleet(fleet: Any, mission: Any) -> tuple[Any, Any]:
     on ROS 2 (domain from ``ROS_DOMAIN_ID``, layout from ``ROS_DISTRO``), with the mission's
     reference and desired places. A lock-step run has no wall clock to serve on: refused."""
     require("cyclonedds", "ros2")
-    from p3dx.fleet_run import ThreadedFleet
+    from p3dx.mission.runner import ThreadedFleet
     from p3dx.ros2.mission import MissionBridge, Ros2Fleet
 
     if not isinstance(fleet, ThreadedFleet):
