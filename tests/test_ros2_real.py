@@ -42,9 +42,7 @@ import envs  # noqa: E402
 
 # The first run builds the environments with pip (a minute or two each on a quiet 2-core
 # machine, several under load): more than the suite's 120 s per test.
-# One worker runs them all (pyproject's --dist loadgroup), so that each distribution's bridge
-# and real node run once, not once per worker.
-pytestmark = [pytest.mark.timeout(900), pytest.mark.xdist_group("ros2_real")]
+pytestmark = pytest.mark.timeout(900)
 
 HERE = Path(__file__).resolve().parent
 LOOPBACK = HERE.parent / "fixtures" / "ros2" / "loopback.xml"
