@@ -138,7 +138,9 @@ def readme_blocks(text: str, page: str = "README.md") -> list[Block]:
 
 
 #: the pages whose commands are a contract: the README, then the docs pages
-PAGES = [README, *sorted((ROOT / "docs").glob("*.md"))]
+#: (docs/deployment.md's commands are for three computers: tests/test_deployment.py runs
+#: them on three network namespaces)
+PAGES = [README, *sorted(p for p in (ROOT / "docs").glob("*.md") if p.name != "deployment.md")]
 BLOCKS = [b for page in PAGES
           for b in readme_blocks(page.read_text(encoding="utf-8"),
                                  str(page.relative_to(ROOT)))]

@@ -39,6 +39,8 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "plot": ("plot", "plot trajectories and errors of logged missions as PNG, one per mission"),
     "ros2": ("ros2", "serve a robot on a ROS 2 network as a driver node (DDS, no ROS install)"),
     "bench": ("bench", "measure codec, emulator, driver, control and fleet performance"),
+    "doctor": ("doctor", "check a robot computer's setup: serial device, latency, certificates, "
+                         "endpoints, clock"),
 }
 
 

@@ -81,9 +81,15 @@ def run(args: argparse.Namespace) -> int:
                   f"{days:.0f} days (p3dx fleet keys --force makes a new one)", file=sys.stderr,
                   flush=True)
         print("ready", flush=True)
-        while not stop.wait(0.5):
-            pass
+        from p3dx import systemd
+
+        # Type=notify units (docs/deployment.md): up once the robot and the bus are.
+        systemd.notify(f"READY=1\nSTATUS=robot {cfg.robot} of fleet {cfg.fleet}")
+        systemd.serve(stop, healthy=daemon.healthy)
     finally:
+        from p3dx import systemd
+
+        systemd.notify("STOPPING=1")
         daemon.close()
         for sig, handler in previous.items():
             signal.signal(sig, handler)

@@ -137,4 +137,4 @@ def run(args: argparse.Namespace) -> int:
     except KeyboardInterrupt:
         return 130
     finally:
-        w.bus.close()
+        op.close_bus(w.bus)

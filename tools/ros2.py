@@ -92,6 +92,10 @@ def run(args: argparse.Namespace) -> int:
               f"p3dx ros2: {args.url} served as node {ready['node']} on DDS domain "
               f"{ready['domain']} ({ready['ros_distro']}); topics {maps.ros_name(ns, 'odom')}, "
               f"/tf …; {takes}", flush=True)
+        from p3dx import systemd
+
+        # Type=notify units (docs/deployment.md): ready once served
+        systemd.notify(f"READY=1\nSTATUS=node {ready['node']} on domain {ready['domain']}")
 
     # SIGINT and SIGTERM end the serving loop; the robot is then stopped and closed in order.
     previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}

@@ -58,6 +58,9 @@ class DaemonConfig:
     max_start_ahead_s: float = 60.0
     max_mission_s: float = 3600.0
     max_clock_skew_s: float = 1.0
+    #: a mission peer's clock measured further off than this refuses the start
+    #: (`p3dx.fleet.clock`)
+    max_clock_offset_s: float = 1.0
     #: the ``ros2:`` section (`p3dx.ros2.maps.Ros2Settings`): serve the robot on ROS 2 too
     ros2: Any = None
     source: str = "<config>"
@@ -206,7 +209,7 @@ def parse_daemon_config(data: Any, source: str = "<config>",
     w_max = _cfg_number(lim, "w_max_dps", source, "limits.", None, 1e-3, 1000)
     safety = _mapping(d.get("safety") or {}, source, "safety",
                       {"leader_timeout_cycles", "max_start_ahead_s", "max_mission_s",
-                       "max_clock_skew_s"})
+                       "max_clock_skew_s", "max_clock_offset_s"})
     # With security the default listen endpoint is the same port over TLS.
     default_listen = DEFAULT_LISTEN if d.get("security") is None else \
         tuple(ep.replace("tcp/", "tls/", 1) for ep in DEFAULT_LISTEN)
@@ -225,6 +228,8 @@ def parse_daemon_config(data: Any, source: str = "<config>",
                                   86400.0),
         max_clock_skew_s=_cfg_number(safety, "max_clock_skew_s", source, "safety.", 1.0,
                                      0.001, 60.0),
+        max_clock_offset_s=_cfg_number(safety, "max_clock_offset_s", source, "safety.", 1.0,
+                                       0.001, 60.0),
         ros2=_ros2(d, robot, source),
         source=source)
 

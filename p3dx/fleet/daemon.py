@@ -136,6 +136,11 @@ class Daemon:
         self.ros2: Any = None  # p3dx.ros2.mission.DaemonBridge with a `ros2:` config section
         self._closed = False
         self._security_warned: dict[str, float] = {}
+        from p3dx.fleet.clock import ClockBook
+
+        #: each peer's clock, measured on the bus (`p3dx.fleet.clock`); under self.lock
+        self.clocks = ClockBook(self.name)
+        self._clock_stop = threading.Event()
 
     # -- life cycle -------------------------------------------------------------------------
 
@@ -182,6 +187,8 @@ class Daemon:
         # so from its peers (it never joins it: see `_on_peer_state`).
         self.bus.subscribe(f"p3dx/{cfg.fleet}/*/state", self._on_peer_state)
         self.bus.declare_alive(self.name)
+        self.bus.subscribe(f"p3dx/{cfg.fleet}/*/clock", self._on_clock)
+        threading.Thread(target=self._clock_loop, name="p3dx-daemon-clock", daemon=True).start()
         if cfg.bus.security is not None:
             self.bus.watch_links(self._on_link)
         robot.on_event(self._on_robot_event)
@@ -198,6 +205,7 @@ class Daemon:
         if self._closed:
             return
         self._closed = True
+        self._clock_stop.set()
         with self.lock:
             self._end_mission("closed", "daemon stopping")
             self.mode = "stopped"
@@ -740,7 +748,11 @@ class Daemon:
             if msg.mode in _ROBOT_FAULTS + ("stopped", "done", "idle"):
                 self._leader_cannot_lead(leader, msg.mode, msg.error)
             return
-        leader.tracker.update(FL.LeaderSample(msg.t_sip, msg.state, msg.a_m, msg.t, t_rx))
+        # The leader's times on this daemon's clock (its offset measured on the bus).
+        with self.lock:
+            t_sip = self.clocks.to_local(leader.name, msg.t_sip, t_rx)
+            t_pub = self.clocks.to_local(leader.name, msg.t, t_rx)
+        leader.tracker.update(FL.LeaderSample(t_sip, msg.state, msg.a_m, t_pub, t_rx))
 
     def _leader_off_mission(self, leader: FollowedLeader, msg: Any) -> None:
         """The leader's state is not on this mission: once it has left it (restarted, see
@@ -860,6 +872,44 @@ class Daemon:
             level = "info" if mode in ("done", "stopped", "idle") else "warning"
             self.event(level, f"leader {leader.name} reports {mode}"
                               + (f" ({error[:200]})" if error else "") + "; stopped")
+
+    def healthy(self) -> bool:
+        """What the service watchdog pings on: the robot's states still arrive (its reader
+        thread runs), or its link is known lost (the driver reconnects by itself)."""
+        last = self.last_sip_wall
+        return self.mode == "lost" or (last is not None and time.time() - last < 5.0)
+
+    def _on_clock(self, payload: bytes, key: str, t_rx: float) -> None:
+        """A peer's clock message (`p3dx.fleet.clock`): one more round trip measured. Bad
+        ones are dropped uncounted (they move nothing)."""
+        from p3dx import fleet as FL
+        from p3dx.fleet.clock import decode_clock
+
+        try:
+            msg = decode_clock(payload)
+        except FL.MessageError:
+            return
+        sec = self.cfg.bus.security
+        if msg.sender != FL.robot_of_key(key) or (sec is not None
+                                                  and msg.sender not in sec.robots):
+            return
+        with self.lock:
+            self.clocks.heard(msg, t_rx)
+
+    def _clock_loop(self) -> None:
+        """This daemon's clock message, every PERIOD_S, while it runs."""
+        from p3dx.fleet.clock import PERIOD_S, clock_key, encode_clock
+
+        while not self._clock_stop.is_set():
+            with self.lock:
+                msg = self.clocks.outgoing(time.time())
+            bus = self.bus
+            if bus is not None:
+                try:
+                    bus.publish(clock_key(self.cfg.fleet, self.name), encode_clock(msg))
+                except Exception:  # noqa: BLE001 - the bus closing under us
+                    log.debug("clock message not published", exc_info=True)
+            self._clock_stop.wait(PERIOD_S)
 
     def _on_leader_alive(self, robot: str, alive: bool) -> None:
         leader = self.leader

@@ -171,6 +171,9 @@ class Watcher:
         self.changed = threading.Condition(self.lock)
         bus.subscribe(f"p3dx/{fleet}/*/state", self._on_state)
         bus.subscribe(f"p3dx/{fleet}/*/event", self._on_event)
+        #: each daemon's measured offsets of its peers' clocks (`p3dx.fleet.clock`)
+        self.clocks: dict[str, dict[str, tuple[float, float]]] = {}
+        bus.subscribe(f"p3dx/{fleet}/*/clock", self._on_clock)
         bus.watch_alive("*", self._on_alive)
 
     def _decode(self, payload: bytes, key: str) -> Any:
@@ -194,6 +197,27 @@ class Watcher:
                         and msg.mode in ("track", "posture"):
                     self.trace[1].add(msg.sender, msg.k, msg.t_s, msg.state, msg.cmd)
                 self.changed.notify_all()
+
+    def _on_clock(self, payload: bytes, key: str, t_rx: float) -> None:
+        from p3dx.fleet.clock import decode_clock
+
+        try:
+            msg = decode_clock(payload)
+        except self.FL.MessageError:
+            return
+        if msg.sender == self.FL.robot_of_key(key):
+            with self.changed:
+                self.clocks[msg.sender] = dict(msg.offsets)
+                self.changed.notify_all()
+
+    def clock_lines(self) -> list[str]:
+        """Each daemon's measured offsets of its peers' clocks, one line per daemon."""
+        with self.lock:
+            clocks = {n: dict(v) for n, v in self.clocks.items()}
+        return [f"  clocks of {n}'s peers: " + (", ".join(
+                    f"{p} {off:+.3f} s (±{unc * 1000:.0f} ms)"
+                    for p, (off, unc) in sorted(peers.items())) or "not measured yet")
+                for n, peers in sorted(clocks.items())]
 
     def _on_event(self, payload: bytes, key: str, t_rx: float) -> None:
         msg = self._decode(payload, key)
@@ -378,6 +402,11 @@ def status(w: Watcher, once: bool, timeout: float) -> int:
         return 1
     if once:
         w.print(w.table())
+        # each daemon's clock message comes twice a second
+        with w.changed:
+            w.changed.wait_for(lambda: seen <= set(w.clocks), 1.0)
+        for line in w.clock_lines():
+            w.print(line)
         mid, robots = running(w)
         waiting = waiting_for(w, robots, mid) if mid else ""
         if waiting:
@@ -507,3 +536,19 @@ def _estops_seen(w: Watcher) -> tuple[str, ...]:
     if latched:
         w.print(f"start: clears the e-stop latched on {', '.join(latched)}")
     return tuple(ids)
+
+
+#: how long a command waits for its Zenoh session to close before it exits anyway
+CLOSE_WAIT_S = 0.5
+
+
+def close_bus(bus: Any, wait_s: float = CLOSE_WAIT_S) -> None:
+    """Close the session, waiting at most ``wait_s``: Zenoh's close waits for every link it
+    is still opening, and one to an address that does not answer holds it for the link's
+    open timeout (10 s) after the command's work is done (issue 18, item 7). Everything the
+    command sent went out before; the process exits and the links go with it."""
+    import threading
+
+    closing = threading.Thread(target=bus.close, name="p3dx-fleet-close", daemon=True)
+    closing.start()
+    closing.join(wait_s)

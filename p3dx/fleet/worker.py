@@ -109,13 +109,25 @@ class MissionWorker:
         if gap_refusal is not None:
             d.refuse(gap_refusal, ref)
             return
+        from p3dx.fleet.clock import refusal
+
+        with d.lock:
+            clocks = refusal(d.clocks, [n for n in names if n != d.name], now,
+                             d.cfg.max_clock_offset_s)
+            # A follower runs its mission on its leader's clock: the start is when the
+            # leader's clock reads it (both steps then see one mission time).
+            start_t = msg.start_t if index == 0 else d.clocks.to_local(names[0], msg.start_t,
+                                                                       now)
+        if clocks is not None:
+            d.refuse(f"mission {msg.id}: rejected (clock): {clocks}", ref)
+            return
         robot = d.robot
         last = d.last_sip_wall or now
-        phase = (last - msg.start_t) % mission.t0_s
+        phase = (last - start_t) % mission.t0_s
         # The controllers are built here, outside the lock: an e-stop or a stop arriving
         # meanwhile acts at once, and cancels this start (checked below, under the lock).
         role = FL.FormationRole(
-            mission, index, start_t=msg.start_t, phase_s=phase, theta=robot.params.theta,
+            mission, index, start_t=start_t, phase_s=phase, theta=robot.params.theta,
             a=d.a_m, v_max=d.v_max, w_max=d.w_max, accel=d.accel, mission_id=msg.id)
         d.follow(None if index == 0 else names[0], mission)
         with d.lock:
@@ -142,10 +154,10 @@ class MissionWorker:
             d.refuse(latched, ref)
             return
         if d.ros2 is not None:  # off the lock: the control step does not wait for it
-            d.ros2.mission_started(mission, msg.start_t)
+            d.ros2.mission_started(mission, start_t)
         what = "leader" if index == 0 else f"follower {index} of {names[0]}"
         d.event("info", f"mission {msg.id} ({mission.name}, {mission.duration_s:g} s): "
-                           f"{what}; starts in {msg.start_t - time.time():.2f} s", ref)
+                           f"{what}; starts in {start_t - time.time():.2f} s", ref)
 
     def _change_formation(self, msg: Any, ref: str) -> None:
         d = self.d

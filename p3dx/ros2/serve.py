@@ -62,7 +62,10 @@ def serve(options: ServeOptions, stop: threading.Event, duration_s: float | None
                               "domain": context.domain, "ros_distro": context.distro,
                               "node": M.ros_name(namespace, "p3dx"),
                               "commands": not options.read_only})
-                stop.wait(duration_s)
+                from p3dx import systemd
+
+                # the service watchdog's pings while serving (none outside systemd)
+                systemd.serve(stop, duration_s)
             finally:
                 node.close()
             return counters(node)
