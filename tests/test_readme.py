@@ -1,13 +1,14 @@
 """The README and the docs pages as a tested contract: every command of their ```sh and
 ```python blocks runs.
 
-Pages are the README, then every ``docs/*.md`` in name order; blocks are run in page order,
-each command in a shell (bash, ``set -o pipefail``) in one scratch directory shared by all
-blocks (so a later block may use a file an earlier one wrote),
-with ``fixtures`` linked into it (commands are written for the top of a clone) and this
-interpreter's ``bin`` first on PATH (``p3dx`` and ``python`` are the installed ones). Indented
-blocks are synopses and ```text / ```yaml blocks are not run. Each command is run verbatim
-except for these rules, which are all a README command may need to run on a laptop:
+Pages are the README, then every ``docs/*.md`` in name order; a page's blocks are run in its
+order in one test, each command in a shell (bash, ``set -o pipefail``) in one scratch
+directory shared by the blocks (so a later block may use a file an earlier one wrote, on
+whichever worker the test runs), with ``fixtures`` linked into it (commands are written for
+the top of a clone) and this interpreter's ``bin`` first on PATH (``p3dx`` and ``python`` are
+the installed ones). Indented blocks are synopses and ```text / ```yaml blocks are not run.
+Each command is run verbatim except for these rules, which are all a README command may need
+to run on a laptop:
 
 1. ``pip install …`` and ``pytest …`` parts of a command are dropped: the test runs inside the
    environment CI installed with the Quick start's own commands, and pytest would recurse.
@@ -470,14 +471,20 @@ def test_the_readme_has_runnable_examples() -> None:
     assert any(b.lang == "python" for b in BLOCKS)
 
 
-@pytest.mark.parametrize("block", BLOCKS, ids=[b.id for b in BLOCKS])
-def test_readme_block_runs(block: Block, scratch: Path) -> None:
-    with block_run(scratch, block.page) as run:
-        if block.lang == "python":
-            run.run_python(block.line, "\n".join(text for _, text in block.code))
-        else:
-            for line, command in block.commands():
-                run.run(line, command)
+PAGE_NAMES = sorted({b.page for b in BLOCKS}, key=lambda p: (p != "README.md", p))
+
+
+@pytest.mark.parametrize("page", PAGE_NAMES)
+def test_page_blocks_run(page: str, scratch: Path) -> None:
+    """A page's blocks, in the page's order, in one test: a block may use what an earlier one
+    of its page made (the fleet demo's logs, a run's log), whichever worker runs the test."""
+    for block in (b for b in BLOCKS if b.page == page):
+        with block_run(scratch, block.page) as run:
+            if block.lang == "python":
+                run.run_python(block.line, "\n".join(text for _, text in block.code))
+            else:
+                for line, command in block.commands():
+                    run.run(line, command)
 
 
 def test_results_table_gives_the_hold_wherever_run_reports_one() -> None:
