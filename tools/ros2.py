@@ -131,12 +131,3 @@ def mission_fleet(fleet: Any, mission: Any) -> tuple[Any, Any]:
     except ValueError as exc:
         raise ToolError(f"--ros2: {exc}") from None
     return Ros2Fleet(fleet, bridge), bridge
-
-
-def daemon_bridge(settings: Any) -> Any:
-    """The daemon's ``ros2:`` section: its DDS participant, to serve its robot on ROS 2 once
-    connected (`DaemonBridge.attach`; no command topics)."""
-    require("cyclonedds", "ros2")
-    from p3dx.ros2.mission import DaemonBridge
-
-    return DaemonBridge(settings)

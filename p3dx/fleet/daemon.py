@@ -154,10 +154,8 @@ class Daemon:
 
             self.writer = LogWriter(self._log_file)
         if getattr(cfg, "ros2", None) is not None:
-            from p3dx.tools.ros2 import daemon_bridge
-
             # DDS first: a CYCLONEDDS_URI Cyclone refuses is reported before the robot moves
-            self.ros2 = daemon_bridge(cfg.ros2)
+            self.ros2 = _ros2_bridge(cfg.ros2)
         # p3dx.driver.ConnectError (the robot does not answer) goes to the caller
         robot = Robot.connect(cfg.url, params=cfg.params, log=self.writer,
                               name=self.name, initial_pose=cfg.pose or (0.0, 0.0, 0.0))
@@ -194,10 +192,8 @@ class Daemon:
         robot.on_event(self._on_robot_event)
         robot.on_state(self.on_sip)
         if getattr(cfg, "ros2", None) is not None:
-            from p3dx.tools.ros2 import daemon_bridge
-
             if self.ros2 is None:
-                self.ros2 = daemon_bridge(cfg.ros2)
+                self.ros2 = _ros2_bridge(cfg.ros2)
             self.ros2.attach(robot)
 
     def close(self) -> None:
@@ -929,3 +925,14 @@ class Daemon:
 def zenoh_error(exc: BaseException) -> str:
     """Zenoh's message without the Rust source locations it appends."""
     return str(exc).split(" at /")[0].replace(": [", ": ").rstrip(".[ ") or type(exc).__name__
+
+
+def _ros2_bridge(settings: Any) -> Any:
+    """The config's ``ros2:`` section: a DDS participant serving this robot on ROS 2 once
+    connected (`DaemonBridge.attach`; no command topics). Needs the ``ros2`` extra."""
+    try:
+        from p3dx.ros2.mission import DaemonBridge
+    except ImportError as exc:
+        raise ConfigError("the config's ros2: section needs the 'ros2' extra (cyclonedds is not "
+                         "installed): pip install 'p3dx-bridge[ros2]'") from exc
+    return DaemonBridge(settings)
