@@ -160,7 +160,7 @@ def test_limits_from_the_live_robots_config_packet() -> None:
     # A robot whose FLASH says TransVelMax 250 mm/s: sim-line's 300 mm/s is too fast for it
     # (read from its CONFIG packet over TCP), while the params' 1.2 m/s would allow it.
     from p3dx.emulator import RobotSpec, Server, World
-    from p3dx.tools.check import feasibility
+    from p3dx.mission.check import feasibility
 
     mission = load_mission(fixture("missions", "sim-line.yaml"))
     slow = dataclasses.replace(P3DX, trans_vel_max_mps=0.25)

@@ -32,8 +32,8 @@ from hypothesis import strategies as st
 
 from p3dx import safe_yaml
 from p3dx.control.mission import MissionController, mission_metrics, parse_mission
+from p3dx.mission.check import feasibility
 from p3dx.tools import run as run_tool
-from p3dx.tools.check import feasibility
 
 EXPLORE = os.environ.get("P3DX_HYPOTHESIS_EXPLORE") == "1"
 EXAMPLES = int(os.environ.get("P3DX_GENERALISATION_EXAMPLES", "200" if EXPLORE else "3"))

@@ -15,11 +15,10 @@ import json
 import sys
 from typing import Any
 
-from p3dx.control.feasibility import Feasibility, RobotLimits, check_mission
-from p3dx.control.mission import Mission, MissionError, control_every
-from p3dx.driver.urls import UrlError, check_url
-from p3dx.errors import InputError
-from p3dx.tools.cli import ToolError, ToolFailure
+from p3dx.control.feasibility import Feasibility
+from p3dx.control.mission import Mission
+from p3dx.mission.check import feasibility
+from p3dx.tools.cli import ToolError
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -30,65 +29,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="read robot NAME's limits from the live robot at URL (its CONFIG "
                         "packet); repeat for more robots, the others use the params")
     p.add_argument("--json", action="store_true", help="print the verdict as one JSON object")
-
-
-def _own_params(mission: Mission, params: Any) -> list[Any]:
-    from p3dx.mission.session import mission_params
-
-    try:
-        return mission_params(mission, params)
-    except InputError as exc:
-        raise ToolError(str(exc)) from None
-
-
-def robot_limits(mission: Mission, params: Any, given: list[str]) -> list[RobotLimits]:
-    """One :class:`RobotLimits` per robot: from its live CONFIG where a URL is given, else
-    from its params (its own, ``robots[i].params``; ``params``; or the built-in P3-DX's)."""
-    from p3dx.params import builtin_params
-
-    own = _own_params(mission, params)
-    names = [r.name for r in mission.robots]
-    urls: dict[str, str] = {}
-    for item in given:
-        name, sep, url = item.partition("=")
-        if not sep or not url:
-            raise ToolError(f"--robot {item!r}: expected NAME=URL, e.g. r1=/dev/ttyUSB0")
-        if name not in names:
-            raise ToolError(f"--robot {item!r}: no robot {name!r} in the mission "
-                            f"(robots: {', '.join(names)})")
-        try:
-            check_url(url)
-        except UrlError as exc:
-            raise ToolError(f"--robot {name}: {exc}") from None
-        urls[name] = url
-    out = []
-    for name, mine in zip(names, own, strict=True):
-        if name not in urls:
-            out.append(RobotLimits.of(mission, mine or builtin_params("p3dx-sh")))
-            continue
-        from p3dx.driver import Robot
-
-        try:
-            with Robot.connect(urls[name], params=mine) as robot:
-                out.append(RobotLimits.of(mission, robot.params, robot.limits))
-        except (OSError, TimeoutError, RuntimeError) as exc:
-            raise ToolFailure(f"--robot {name}={urls[name]}: cannot read its limits ({exc})") \
-                from None
-    return out
-
-
-def feasibility(mission: Mission, params: Any, given: list[str] | None = None) -> Feasibility:
-    """The verdict ``p3dx check`` prints and ``p3dx run`` acts on; a control period the
-    robots' SIP cycle cannot give is bad input (ToolError)."""
-    from p3dx.params import builtin_params
-
-    try:
-        for mine in _own_params(mission, params):
-            control_every(mission.t0_s, (mine or builtin_params("p3dx-sh")).sip_cycle_s,
-                          mission.source)
-    except MissionError as exc:
-        raise ToolError(str(exc)) from None
-    return check_mission(mission, robot_limits(mission, params, given or []))
 
 
 def print_report(mission: Mission, result: Feasibility, out: Any) -> None:

@@ -190,7 +190,7 @@ def run(args: argparse.Namespace) -> int:
         return 0
     mission = resolve_mission(args)
     if not getattr(args, "force", False):
-        from p3dx.tools.check import feasibility
+        from p3dx.mission.check import feasibility
 
         verdict = feasibility(mission, load_robot_params(args))
         if not verdict.ok:
