@@ -545,7 +545,10 @@ def mission_here(f: Fleet, duration_s: float, name: str = "netns") -> Path:
 
 def start_mission(f: Fleet, duration_s: float = 30.0, *extra: str) -> float:
     """A mission from where the robots stand, detached; once every robot drives."""
-    run = f.cli("start", str(mission_here(f, duration_s)), "--in", "1", "--detach", *extra)
+    # --timeout 5: under 5 % loss a robot's link may take a few seconds to come up (lost SYNs
+    # and handshakes are re-sent after 1 s, then 3 s), and the start waits to see them all
+    run = f.cli("start", str(mission_here(f, duration_s)), "--in", "1", "--detach",
+                "--timeout", "5", *extra)
     t = time.time()
     assert run.returncode == 0, run.stdout + run.stderr
     assert f.wait(lambda: f.all_moving(t), 10.0), \
