@@ -444,6 +444,8 @@ def test_daemon_config_defaults_and_paths(tmp_path: Path) -> None:
     ({"pose": {"x_m": 1}}, "pose.y_m: required field is missing"),
     ({"limits": {"v_max_mps": -1}}, r"limits.v_max_mps: expected a number in"),
     ({"safety": {"leader_timeout_cycles": 0}}, "safety.leader_timeout_cycles"),
+    ({"log_rotate": {"max_mb": 0}}, r"log_rotate.max_mb: expected a number in"),
+    ({"log_rotate": {"kep": 3}}, "log_rotate.kep: unknown field .did you mean 'keep'"),
     ({"fleat": "x"}, "fleat: unknown field .did you mean 'fleet'"),
 ])
 def test_daemon_config_errors_name_file_and_field(tmp_path: Path, fields: dict[str, object],
@@ -833,3 +835,12 @@ def test_three_daemons_fly_a_formation_and_stop_safely(tmp_path: Path) -> None:
         topics = {r.topic for r in h.records("r3")}
         assert {"/mission/formation", "/r3/command", "/r3/fleet/cycle", "/fleet/control",
                 "/fleet/event", "/r3/pose", "/r3/raw/rx"} <= topics
+
+
+def test_a_daemon_config_says_when_its_log_rotates(tmp_path: Path) -> None:
+    cfg = FL.load_daemon_config(_config(tmp_path, log_rotate={"max_mb": 10, "max_hours": 2,
+                                                              "keep": 5}))
+    r = cfg.log_rotation
+    assert (r.max_bytes, r.max_age_s, r.keep) == (10 * 1024 * 1024, 7200.0, 5)
+    default = FL.load_daemon_config(_config(tmp_path)).log_rotation
+    assert default.max_bytes == 100 * 1024 * 1024 and default.keep == 14

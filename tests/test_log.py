@@ -651,3 +651,73 @@ def test_close_returns_when_an_interrupted_write_left_the_lock_held(tmp_path: Pa
     t.start()
     assert done.wait(30.0), "close() hung"
     assert [r.data for r in read(tmp_path / "x.mcap")] == [{"v": 1}]
+
+
+# ---------------------------------------------------------------------------------------------
+# A log for weeks of uptime: files rotated by size and age, the oldest deleted
+
+
+def _rotating_writes(log, n: int, start: int = 0) -> None:
+    for i in range(start, start + n):
+        log.message("/r1/event", float(i), {"i": i, "pad": "x" * 200}, "p3dx.Event")
+        log.flush()  # a chunk per message: what a long run's half-second chunks add up to
+
+
+def test_a_rotating_log_starts_new_files_by_size_and_keeps_the_newest(tmp_path: Path) -> None:
+    from p3dx.log import read
+    from p3dx.log.rotating import RotatingLog, Rotation
+
+    old = tmp_path / "r1-old.mcap"  # a file of an earlier run the template also names
+    old.write_bytes(b"")
+    os.utime(old, (1.0, 1.0))
+    log = RotatingLog(str(tmp_path / "r1-{time}.mcap"), "r1",
+                      Rotation(max_bytes=8_000, max_age_s=1e9, keep=3))
+    _rotating_writes(log, 400)
+    log.close()
+    files = sorted(tmp_path.glob("r1-*.mcap"), key=os.path.getmtime)
+    assert len(files) == 3 and old not in files, files
+    got = [[r.data["i"] for r in read(f)] for f in files]  # every file a whole MCAP
+    assert all(got) and got[-1][-1] == 399
+    flat = [i for part in got for i in part]
+    assert flat == list(range(flat[0], 400))  # the newest messages, none lost between files
+    assert log._count > 3  # it did start more files than it kept
+
+
+def test_a_rotating_log_starts_a_new_file_by_age(tmp_path: Path) -> None:
+    from p3dx.log.rotating import RotatingLog, Rotation
+
+    now = [1_000_000.0]
+    log = RotatingLog(str(tmp_path / "r2.mcap"), "r2",
+                      Rotation(max_bytes=10**9, max_age_s=3600, keep=0), clock=lambda: now[0])
+    for _ in range(5):
+        _rotating_writes(log, 3)
+        now[0] += 3601
+    log.close()
+    assert [Path(p).name for p in log.files] == [
+        "r2.mcap", "r2-1.mcap", "r2-2.mcap", "r2-3.mcap", "r2-4.mcap"]
+
+
+def test_a_rotating_logs_memory_stays_flat_where_one_file_grows(tmp_path: Path) -> None:
+    """One MCAP file keeps every chunk's index in memory until it is finished: a daemon's
+    grew 6.4 MB an hour. Rotated, the memory stays that of one file's index."""
+    import tracemalloc
+
+    from p3dx.log import LogWriter
+    from p3dx.log.rotating import RotatingLog, Rotation
+
+    def growth(log) -> int:
+        _rotating_writes(log, 300)
+        tracemalloc.start()
+        try:
+            before = tracemalloc.get_traced_memory()[0]
+            _rotating_writes(log, 1500, start=300)
+            return tracemalloc.get_traced_memory()[0] - before
+        finally:
+            tracemalloc.stop()
+            log.close()
+
+    single = growth(LogWriter(tmp_path / "one.mcap"))
+    rotated = growth(RotatingLog(str(tmp_path / "rot-{time}.mcap"), "r1",
+                                 Rotation(max_bytes=30_000, max_age_s=1e9, keep=2)))
+    assert single > 150_000, single  # the index of 1500 chunks, kept
+    assert rotated < single / 4, (rotated, single)

@@ -11,7 +11,6 @@ import logging
 import signal
 import sys
 import threading
-from pathlib import Path
 from typing import Any
 
 from p3dx.tools.cli import ToolError, ToolFailure
@@ -47,16 +46,15 @@ def run(args: argparse.Namespace) -> int:
     from p3dx.driver import ConnectError
     from p3dx.fleet import ConfigError, load_daemon_config
     from p3dx.fleet.config import with_overrides
-    from p3dx.fleet.daemon import Daemon, log_path
+    from p3dx.fleet.daemon import Daemon
 
     try:
         cfg = with_overrides(load_daemon_config(args.config), url=args.url,
                              listen=args.listen, connect=args.connect)
     except ConfigError as exc:
         raise ToolError(str(exc)) from None
-    log_file = args.log or (log_path(cfg.log, cfg.robot) if cfg.log else None)
-    if log_file:
-        Path(log_file).parent.mkdir(parents=True, exist_ok=True)
+    # a template ({robot}, {time}): the log starts a new file by size or age (log_rotate)
+    log_file = args.log or cfg.log
     stop = threading.Event()
     previous = {sig: signal.signal(sig, lambda *_: stop.set())
                 for sig in (signal.SIGTERM, signal.SIGINT)}
@@ -73,7 +71,7 @@ def run(args: argparse.Namespace) -> int:
             raise ToolFailure(str(exc)) from None
         except ConfigError as exc:
             raise ToolError(str(exc)) from None
-        print(_banner(cfg, log_file), flush=True)
+        print(_banner(cfg, daemon.writer.path if daemon.writer else None), flush=True)
         days = cfg.bus.security.expires_in_days() if cfg.bus.security else None
         if days is not None and days < 30:
             # An expired certificate closes the links: the robot would drop off the fleet.

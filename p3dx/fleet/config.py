@@ -16,6 +16,7 @@ from p3dx.errors import InputError
 from p3dx.fleet.messages import NAME_RE
 from p3dx.fleet.security import SecurityConfig, SecurityError, check_exposure, parse_security
 from p3dx.fleet.security import zenoh_security as _zenoh_security
+from p3dx.log.rotating import Rotation
 
 # ---------------------------------------------------------------------------------------------
 # Configuration
@@ -61,6 +62,8 @@ class DaemonConfig:
     #: a mission peer's clock measured further off than this refuses the start
     #: (`p3dx.fleet.clock`)
     max_clock_offset_s: float = 1.0
+    #: when the log starts a new file and how many it keeps (`p3dx.log.rotating`)
+    log_rotation: Rotation = Rotation()
     #: the ``ros2:`` section (`p3dx.ros2.maps.Ros2Settings`): serve the robot on ROS 2 too
     ros2: Any = None
     source: str = "<config>"
@@ -144,9 +147,8 @@ def parse_bus_config(data: Any, source: str, where: str = "zenoh",
 
 
 DEFAULT_LISTEN = ("tcp/127.0.0.1:7447",)
-_DAEMON_KEYS = {"fleet", "robot", "url", "params", "pose", "log", "zenoh", "limits", "safety",
-                "ros2",
-                "security"}
+_DAEMON_KEYS = {"fleet", "robot", "url", "params", "pose", "log",
+                "log_rotate", "zenoh", "limits", "safety", "ros2", "security"}
 
 
 def with_security(bus: BusConfig, data: Any, source: str, base_dir: Path | None,
@@ -215,9 +217,16 @@ def parse_daemon_config(data: Any, source: str = "<config>",
         tuple(ep.replace("tcp/", "tls/", 1) for ep in DEFAULT_LISTEN)
     bus = with_security(parse_bus_config(d.get("zenoh"), source, "zenoh", default_listen),
                         d.get("security"), source, base, identity=robot)
+    rot = _mapping(d.get("log_rotate") or {}, source, "log_rotate",
+                   {"max_mb", "max_hours", "keep"})
+    rotation = Rotation(
+        max_bytes=int(_cfg_number(rot, "max_mb", source, "log_rotate.", 100.0, 0.1, 1e6)
+                      * 1024 * 1024),
+        max_age_s=_cfg_number(rot, "max_hours", source, "log_rotate.", 24.0, 0.001, 1e5) * 3600,
+        keep=int(_cfg_number(rot, "keep", source, "log_rotate.", 14, 0, 1e6)))
     return DaemonConfig(
         fleet=fleet, robot=robot, url=url, bus=bus,
-        params=path("params"), pose=pose, log=path("log"),
+        params=path("params"), pose=pose, log=path("log"), log_rotation=rotation,
         v_max_mps=_cfg_number(lim, "v_max_mps", source, "limits.", None, 1e-3, 10),
         w_max_radps=None if w_max is None else math.radians(w_max),
         leader_timeout_cycles=_cfg_number(safety, "leader_timeout_cycles", source, "safety.",

@@ -29,6 +29,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from p3dx.fleet.config import ConfigError
+from p3dx.log.rotating import Rotation
 
 log = logging.getLogger("p3dx.daemon")
 
@@ -51,12 +52,6 @@ class FollowedLeader:
     tracker: Any
     subs: list[Any]
     presence: Any  # p3dx.fleet.restarts.LeaderPresence: has it left the mission?
-
-
-def log_path(template: str, robot: str, now: float | None = None) -> str:
-    """``{robot}`` and ``{time}`` (YYYYmmdd-HHMMSS) in a log path."""
-    stamp = time.strftime("%Y%m%d-%H%M%S", time.localtime(now))
-    return template.replace("{robot}", robot).replace("{time}", stamp)
 
 
 class Daemon:
@@ -150,9 +145,11 @@ class Daemon:
 
         cfg = self.cfg
         if self._log_file:
-            from p3dx.log import LogWriter
+            from p3dx.log.rotating import RotatingLog
 
-            self.writer = LogWriter(self._log_file)
+            # a new file by size or age, the oldest deleted: weeks of uptime in bounded memory
+            self.writer = RotatingLog(self._log_file, self.name,
+                                      getattr(cfg, "log_rotation", None) or Rotation())
         if getattr(cfg, "ros2", None) is not None:
             # DDS first: a CYCLONEDDS_URI Cyclone refuses is reported before the robot moves
             self.ros2 = _ros2_bridge(cfg.ros2)

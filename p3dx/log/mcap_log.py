@@ -348,6 +348,12 @@ class LogWriter:
     def closed(self) -> bool:
         return self._closed
 
+    @property
+    def bytes_written(self) -> int:
+        """The file's size so far (what a rotating log compares with its limit)."""
+        with self._cond:
+            return self._file.tell() if not self._file.closed else 0
+
     def __enter__(self) -> LogWriter:
         return self
 
