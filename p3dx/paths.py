@@ -28,24 +28,54 @@ def read_yaml(path: str | Path, error: type[Exception], what: str) -> tuple[obje
     return load_file(path, error, what)
 
 
-def check_output(path: str | Path, option: str) -> None:
-    """Refuse an output path that cannot be written, before a run starts (so a run on real
-    robots does not fail at its end); InputError naming the option and the path."""
+def check_output(path: str | Path, option: str, *, overwrite: bool = False) -> None:
+    """Refuse an output path before a run starts (so that a run on real robots does not fail,
+    or silently replace a file, at its end): InputError naming the option, the path and what
+    is wrong. One rule for every output: an existing file is refused unless ``overwrite``
+    (the commands' ``--overwrite``). Whether a new file can be made is tried, not guessed
+    from permission bits (they say yes to root on a read-only file system such as /sys): a
+    probe file is created and removed at once."""
+    import errno
     import os
 
     from p3dx.errors import InputError
 
     p = Path(path)
+    where = f"{option} {path}"
     if p.is_dir():
-        raise InputError(f"{option} {path}: is a folder; expected a file to write")
+        raise InputError(f"{where}: is a folder; expected a file to write")
     parent = p.parent if str(p.parent) else Path(".")
     if not parent.is_dir():
-        raise InputError(f"{option} {path}: the folder {parent} does not exist")
-    if p.exists() and not os.access(p, os.W_OK):
-        raise InputError(f"{option} {path}: cannot write this file (permission denied)")
-    if not p.exists() and not os.access(parent, os.W_OK | os.X_OK):
-        raise InputError(f"{option} {path}: cannot create a file in {parent} "
-                         f"(permission denied)")
+        # the nearest ancestor that exists says what is wrong: a file where a folder should
+        # be, or a folder missing
+        ancestor = parent
+        while not ancestor.exists() and ancestor != ancestor.parent:
+            ancestor = ancestor.parent
+        if ancestor.exists() and not ancestor.is_dir():
+            raise InputError(f"{where}: {ancestor} is a file, not a folder")
+        raise InputError(f"{where}: the folder {parent} does not exist")
+    if p.exists():
+        if not overwrite:
+            raise InputError(f"{where}: the file exists; not replacing it (--overwrite "
+                             "replaces it)")
+        try:
+            with open(p, "ab"):  # can it be written? (appending nothing changes nothing)
+                pass
+        except OSError as exc:
+            raise InputError(f"{where}: cannot write this file "
+                             f"({exc.strerror or exc})") from None
+        return
+    try:
+        fd = os.open(p, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
+    except FileExistsError:  # made between the two looks: someone else's now
+        raise InputError(f"{where}: the file exists; not replacing it") from None
+    except OSError as exc:
+        reason = exc.strerror or str(exc)
+        if exc.errno in (errno.EACCES, errno.EPERM, errno.EROFS):
+            reason = f"{reason}: no file can be made in {parent}"
+        raise InputError(f"{where}: cannot create this file ({reason})") from None
+    os.close(fd)
+    os.unlink(p)
 
 
 def bundled_missions() -> list[str]:

@@ -312,3 +312,56 @@ def test_the_paper_comparison_reads_right_for_every_ratio(ss: float | None, word
     text = _versus_paper(70.0, ss)
     assert text.startswith(words)
     assert "0 times smaller" not in text and "1 times smaller" not in text
+
+
+# ---- issue 22: what a new user still tripped on
+
+
+@pytest.mark.parametrize("argv", [
+    ["run", "--log", "{f}"],
+    ["run", "--plot", "{f}"],
+    ["calibrate", "--emulated", "--out", "{f}"],
+    ["calibrate", "--emulated", "--plot", "{f}"],
+    ["calibrate", "--emulated", "--log", "{f}"],
+    ["emulate", "--loop-stats", "{f}"],
+    ["plot", "{f}", "--out", "{f}"],
+])
+def test_an_existing_output_file_is_refused_before_anything_runs(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch,
+        argv: list[str]) -> None:
+    monkeypatch.chdir(tmp_path)  # calibrate's default --out, robot.yaml, is made here
+    f = tmp_path / "earlier.out"
+    f.write_bytes(b"an earlier run's file")
+    rc = cli.main([a.format(f=f) for a in argv])
+    out, err = capsys.readouterr()
+    option = argv[len(argv) - 1 - argv[::-1].index("{f}") - 1]  # the option before the file
+    assert rc == 2 and err == (f"p3dx {argv[0]}: {option} {f}: the file exists; not replacing "
+                               "it (--overwrite replaces it)\n"), err
+    assert out == "" and f.read_bytes() == b"an earlier run's file"
+    assert sorted(tmp_path.iterdir()) == [f]
+
+
+def test_overwrite_replaces_an_existing_output(tmp_path: Path,
+                                               capsys: pytest.CaptureFixture[str]) -> None:
+    f = tmp_path / "run.mcap"
+    f.write_bytes(b"an earlier run's file")
+    assert cli.main(["run", "--duration", "1", "--log", str(f), "--overwrite", "--json"]) == 0
+    assert f.read_bytes()[:8] != b"an earlie"
+
+
+@pytest.mark.parametrize(("argv", "words"), [
+    (["run", "--log", "/sys/x.mcap"], "--log /sys/x.mcap: cannot create this file"),
+    (["plot", "{tmp}/a.mcap", "--out", "/proc/x.png"], "--out /proc/x.png: cannot create this "
+                                                       "file"),
+    (["run", "--log", "{tmp}/a.mcap/x.mcap"], "--log {tmp}/a.mcap/x.mcap: {tmp}/a.mcap is a "
+                                              "file, not a folder"),
+    (["run", "--log", "{tmp}/a.mcap/deeper/x.mcap"],
+     "--log {tmp}/a.mcap/deeper/x.mcap: {tmp}/a.mcap is a file"),
+])
+def test_an_output_path_that_cannot_be_made_is_one_line_exit_2(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str], argv: list[str],
+        words: str) -> None:
+    (tmp_path / "a.mcap").write_bytes(b"x")
+    rc, err = _rc_err(capsys, [a.format(tmp=tmp_path) for a in argv])
+    assert rc == 2 and err.startswith(f"p3dx {argv[0]}: {words.format(tmp=tmp_path)}"), err
+    assert err.count("\n") == 1 and "Errno" not in err

@@ -73,6 +73,10 @@ def build_parser() -> argparse.ArgumentParser:
         mod = importlib.import_module(f"p3dx.tools.{module}")
         p = sub.add_parser(name, help=text, description=text)
         mod.add_arguments(p)
+        if name in OUTPUT_OPTIONS:
+            # one rule for every file a command writes (p3dx.paths.check_output)
+            p.add_argument("--overwrite", action="store_true",
+                           help="replace output files that exist (without: refused, exit 2)")
         p.set_defaults(_run=mod.run)
     return parser
 
@@ -82,6 +86,13 @@ def _outputs(args: argparse.Namespace) -> tuple[str, ...]:
     if args.command == "calibrate" and (args.url or args.emulated):
         options += ("log",)  # it records the run there (alone, --log is the log to fit)
     return options
+
+
+def _overwrite(args: argparse.Namespace) -> bool:
+    # `plot --force` meant "overwrite" before --overwrite was everyone's (kept for scripts);
+    # elsewhere --force overrides a safety or validation check, never a file.
+    return bool(getattr(args, "overwrite", False)
+                or (args.command == "plot" and getattr(args, "force", False)))
 
 
 def _check_inputs(args: argparse.Namespace) -> None:
@@ -95,7 +106,7 @@ def _check_inputs(args: argparse.Namespace) -> None:
     for option in _outputs(args):
         value = getattr(args, option, None)
         if value:
-            check_output(value, "--" + option.replace("_", "-"))
+            check_output(value, "--" + option.replace("_", "-"), overwrite=_overwrite(args))
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -25,7 +25,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--mission", metavar="N|ID",
                    help="only this mission: its number in the log (1 = the first) or its id")
     p.add_argument("--force", action="store_true",
-                   help="overwrite the output if it exists (without: refused, exit 2)")
+                   help="the same as --overwrite (kept for older scripts)")
 
 
 def record_from_log(path: str):  # -> tuple[RunRecord, list[str]]
@@ -107,11 +107,13 @@ def run(args: argparse.Namespace) -> int:
     skipped: list[str] = []
     plots = mission_plots(args.log, args.mission, skipped=skipped)
     outs = output_names(args.log, plots, args.out)
-    # A figure made earlier (maybe of another run, maybe annotated) is not replaced unasked.
-    existing = [o for o in outs if Path(o).exists()]
-    if existing and not args.force:
-        raise ToolError(f"{', '.join(existing)} exists: not overwriting it (--force to "
-                        "replace it, or --out another.png)")
+    # A figure made earlier (maybe of another run, maybe annotated) is not replaced unasked,
+    # and every figure's path is checked before the first is drawn.
+    from p3dx.paths import check_output
+
+    for out in outs:
+        check_output(out, "--out" if args.out else "figure",
+                     overwrite=bool(getattr(args, "overwrite", False) or args.force))
     for line in skipped:
         print(f"no figure: {line}", file=sys.stderr)
     for plot, out in zip(plots, outs, strict=True):
