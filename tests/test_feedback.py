@@ -73,8 +73,9 @@ def test_real_robots_without_a_terminal_are_refused_before_connecting(
     err = capsys.readouterr().err
     # Where each must stand: sim-circle's r2 starts with its controlled point at (-1.5, 0),
     # i.e. its axle centre a = 0.2 m behind.
-    assert re.search(r"r2 +socket://127\.0\.0\.1:\d+ +axle centre \(-1\.70, \+0\.00\), facing "
-                     r"\+0°", err), err
+    assert re.search(r"\n  r2 +socket://127\.0\.0\.1:\d+ +-1\.70 +\+0\.00 +\+0° +-1\.50 "
+                     r"+\+0\.00\n", err), err
+    assert max(len(line) for line in err.splitlines()[:-1]) <= 80, err  # an 80-column terminal
     assert "stdin is not a terminal" in err and "--yes" in err
     assert _nothing_connected(world)
 

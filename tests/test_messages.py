@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import logging
 import socket
+import sys
 import threading
 from collections.abc import Iterator
 from pathlib import Path
@@ -365,3 +366,59 @@ def test_an_output_path_that_cannot_be_made_is_one_line_exit_2(
     rc, err = _rc_err(capsys, [a.format(tmp=tmp_path) for a in argv])
     assert rc == 2 and err.startswith(f"p3dx {argv[0]}: {words.format(tmp=tmp_path)}"), err
     assert err.count("\n") == 1 and "Errno" not in err
+
+
+def test_a_run_too_short_for_a_steady_state_says_so_and_compares_nothing(
+        capsys: pytest.CaptureFixture[str]) -> None:
+    assert cli.main(["run", "exp-line", "--duration", "5"]) == 0
+    out = capsys.readouterr().out
+    assert "no steady state in this run (5 s: the start-up alone is 15 s" in out
+    assert "ss max" not in out and "not compared: no steady state here" in out
+    assert "times the paper's" not in out and "smaller" not in out
+    assert cli.main(["run", "exp-line", "--duration", "20"]) == 0  # one with a steady state
+    out = capsys.readouterr().out
+    assert "no steady state" not in out and "ss max" in out and "times smaller" in out
+
+
+def test_every_robot_device_is_checked_before_the_placement_is_shown(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    argv = ["run", "sim-circle", "--robot", f"r1={tmp_path}/ttyUSB0",
+            "--robot", f"r2={tmp_path}/ttyUSB1", "--robot", "r3=localhost:8103"]
+    rc, err = _rc_err(capsys, argv)
+    assert rc == 1 and err.count("\n") == 1, err  # one line, before any question
+    assert "Place each" not in err and "Start?" not in err and "terminal" not in err
+    for name, device in (("r1", f"{tmp_path}/ttyUSB0"), ("r2", f"{tmp_path}/ttyUSB1")):
+        assert f"--robot {name}: {device}: no such device" in err
+    # HOST:PORT without its scheme: the hint says which scheme
+    assert "--robot r3: localhost:8103: no such device; a robot on the network is " \
+           "socket://localhost:8103" in err
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_a_host_and_port_without_a_scheme_is_hinted(capsys: pytest.CaptureFixture[str]) -> None:
+    rc, err = _rc_err(capsys, ["info", "localhost:8101"])
+    assert rc == 1 and "localhost:8101: no such device; a robot on the network is " \
+                       "socket://localhost:8101" in err, err
+
+
+@pytest.mark.parametrize(("argv", "module", "extra", "what"), [
+    (["fleet", "demo"], "zenoh", "fleet", "this command"),
+    (["fleet", "status", "--once"], "zenoh", "fleet", "this command"),
+    (["fleet", "keys", "keys", "--robots", "r1"], "cryptography", "fleet", "this command"),
+    (["daemon", "r1.yaml"], "zenoh", "fleet", "this command"),
+    (["plot", "run.mcap"], "matplotlib", "plot", "this command"),
+    (["run", "--plot", "run.png"], "matplotlib", "plot", "--plot"),
+    (["calibrate", "--emulated", "--plot", "fit.png"], "matplotlib", "plot", "--plot"),
+    (["ros2", "socket://127.0.0.1:8101"], "cyclonedds", "ros2", "this command"),
+    (["run", "--realtime", "--ros2"], "cyclonedds", "ros2", "--ros2"),
+])
+def test_a_missing_extra_is_named_the_same_way_before_anything_is_made(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch,
+        argv: list[str], module: str, extra: str, what: str) -> None:
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setitem(sys.modules, module, None)  # as if not installed: import fails
+    rc, err = _rc_err(capsys, argv)
+    assert rc == 2 and err == (f"p3dx {argv[0]}: {what} needs the '{extra}' extra ({module} "
+                               f"is not installed): pip install 'p3dx-bridge[{extra}]' (in a "
+                               f"clone: pip install -e '.[{extra}]')\n"), err
+    assert list(tmp_path.iterdir()) == []  # no fleet-demo/, no robot.yaml, no log

@@ -58,9 +58,13 @@ def test_plot_of_a_log_titles_it_with_the_mission_and_never_overwrites_unasked(
     png.write_bytes(b"a figure someone keeps")
     capsys.readouterr()
     assert cli.main(["plot", str(log)]) == 2
-    assert "exists: not overwriting it (--force" in capsys.readouterr().err
+    assert f"figure {png}: the file exists; not replacing it (--overwrite" in \
+        capsys.readouterr().err
     assert png.read_bytes() == b"a figure someone keeps"
-    assert cli.main(["plot", str(log), "--force"]) == 0
+    assert cli.main(["plot", str(log), "--overwrite"]) == 0
+    assert png.read_bytes().startswith(b"\x89PNG")
+    png.write_bytes(b"again")
+    assert cli.main(["plot", str(log), "--force"]) == 0  # the older spelling of --overwrite
     assert png.read_bytes().startswith(b"\x89PNG")
 
 

@@ -542,3 +542,34 @@ def test_a_failing_command_fails_the_contract(tmp_path: Path) -> None:
         # pipefail: the left side counts (a missing file is bad input: exit 2, head's is 0)
         with pytest.raises(pytest.fail.Exception, match="exit status 2"):
             run.run(8, "p3dx decode missing.mcap | head -n 3")
+
+
+def test_the_quick_start_installs_every_extra_the_pages_need() -> None:
+    """The promise above ("every command runs as shown") holds after the Quick start's first
+    command: it installs each extra some page's command needs (`p3dx.tools.extras.needed`,
+    the table every command's refusal comes from)."""
+    import shlex
+
+    from p3dx.tools import cli
+    from p3dx.tools.extras import needed
+
+    text = README.read_text()
+    first = text.split("<!-- quickstart-main -->", 1)[1].split("```sh\n", 1)[1].split("\n")[0]
+    match = re.search(r"pip install -e '\.\[([\w,]+)\]'", first)
+    installed = set(match.group(1).split(",")) if match else set()
+    parser = cli.build_parser()
+    wanted: dict[str, str] = {}
+    for block in BLOCKS:
+        for _, command in block.commands() if block.lang == "sh" else []:
+            for part in re.split(r"\|\||&&|[|;&]", command):
+                words = shlex.split(part, comments=True)
+                while words and (words[0] == "env" or "=" in words[0]):  # env VAR=value p3dx
+                    words = words[1:]
+                if words[:1] != ["p3dx"] or len(words) < 2:
+                    continue
+                args = parser.parse_args(words[1:])
+                for _, extra, _ in needed(args):
+                    wanted.setdefault(extra, f"{block.page}: {part.strip()}")
+    assert wanted  # the pages do use extras (plot, fleet, ros2)
+    missing = {extra: where for extra, where in wanted.items() if extra not in installed}
+    assert not missing, f"the Quick start's {first!r} does not install: {missing}"

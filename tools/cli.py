@@ -116,6 +116,9 @@ def main(argv: list[str] | None = None) -> int:
         parser.print_help()
         return 2
     try:
+        from p3dx.tools.extras import check_extras
+
+        check_extras(args)
         _check_inputs(args)
         return int(args._run(args) or 0)
     except KeyboardInterrupt:

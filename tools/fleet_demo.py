@@ -31,6 +31,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--dir", default="fleet-demo", metavar="DIR",
                    help="daemon logs and the demo's output (default ./fleet-demo)")
     p.add_argument("--stop", action="store_true", help="stop the demo fleet of ./fleet.yaml")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace an earlier demo's daemon logs in DIR")
     p.add_argument("--serve", action="store_true", help=argparse.SUPPRESS)  # the child
 
 
@@ -80,6 +82,12 @@ def run(args: argparse.Namespace) -> int:
                             "`p3dx fleet demo --stop` stops it")
         path.unlink()  # a demo that died: its file is stale
     out_dir = Path(args.dir)
+    # The daemons' logs of an earlier demo are not replaced unasked (p3dx.paths.check_output).
+    earlier = [str(out_dir / f"r{i}.mcap") for i in range(1, args.robots + 1)
+               if (out_dir / f"r{i}.mcap").exists()]
+    if earlier and not getattr(args, "overwrite", False):
+        raise ToolError(f"{', '.join(earlier)}: an earlier demo's logs exist; not replacing "
+                        "them (--overwrite replaces them, --dir DIR writes elsewhere)")
     out_dir.mkdir(parents=True, exist_ok=True)
     log = open(out_dir / "demo.log", "w")  # noqa: SIM115 - handed to the child
     child = subprocess.Popen(

@@ -111,9 +111,13 @@ def run(args: argparse.Namespace) -> int:
     # and every figure's path is checked before the first is drawn.
     from p3dx.paths import check_output
 
+    overwrite = bool(getattr(args, "overwrite", False) or args.force)
+    existing = [o for o in outs if Path(o).exists() and not overwrite]
+    if len(existing) > 1:  # each named, in one line
+        raise ToolError(f"figures {', '.join(existing)}: the files exist; not replacing them "
+                        "(--overwrite replaces them)")
     for out in outs:
-        check_output(out, "--out" if args.out else "figure",
-                     overwrite=bool(getattr(args, "overwrite", False) or args.force))
+        check_output(out, "--out" if args.out else "figure", overwrite=overwrite)
     for line in skipped:
         print(f"no figure: {line}", file=sys.stderr)
     for plot, out in zip(plots, outs, strict=True):

@@ -112,8 +112,9 @@ def confirm_real_robots(mission: Mission, urls: list[str], lines: list[str], *, 
     """
     stdin = sys.stdin if stdin is None else stdin
     out = sys.stderr if out is None else out
-    print(f"mission {mission.name}: {len(urls)} real robot(s) will move. Place each one first "
-          "(mission frame, metres and degrees):", file=out)
+    print(f"mission {mission.name}: {len(urls)} real robot(s) will move. Place each first\n"
+          "(mission frame, metres and degrees: the axle centre, where odometry starts, and\n"
+          "the controlled point the formation steers, ahead of it):", file=out)
     for line in lines:
         print(line, file=out)
     if yes:

@@ -55,7 +55,7 @@ from p3dx.driver.state import (
     State,
     describe,
 )
-from p3dx.driver.urls import UrlError, check_url
+from p3dx.driver.urls import UrlError, check_url, no_device
 from p3dx.params import RobotParams, load_params
 from p3dx.signals import install_unwind
 
@@ -84,7 +84,7 @@ def _open_error(url: str, exc: BaseException) -> str:
     code = getattr(exc, "errno", None)
     text = str(exc)
     if code == errno.ENOENT or "No such file" in text:
-        return f"{url}: no such device"
+        return no_device(url)
     if code in (errno.EACCES, errno.EPERM) or "Permission denied" in text:
         return (f"{url}: permission denied (on Linux add yourself to the 'dialout' group, "
                 f"then log in again)")

@@ -11,6 +11,7 @@ parsers can check URLs before anything starts.
 from __future__ import annotations
 
 import os
+import re
 import stat
 from urllib.parse import parse_qsl
 
@@ -45,6 +46,28 @@ def _check_path(url: str) -> None:
     if not stat.S_ISCHR(mode):
         raise UrlError(f"{url}: is a file, not a serial device; expected a device such as "
                        f"/dev/ttyUSB0, a pty path or socket://HOST:PORT")
+
+
+_HOST_PORT = re.compile(r"[A-Za-z0-9.-]+:[0-9]{1,5}")
+
+
+def no_device(url: str) -> str:
+    """What to say of a device path that does not exist: with the hint that fits, the
+    socket:// scheme for what looks like HOST:PORT (``localhost:8101``), else where the
+    adapters are."""
+    if _HOST_PORT.fullmatch(url):
+        return (f"{url}: no such device; a robot on the network is socket://{url} "
+                f"(rfc2217://{url} for an RFC 2217 server)")
+    return (f"{url}: no such device (is the USB serial adapter plugged in? ls /dev/ttyUSB* "
+            "/dev/serial/by-id/ lists those there)")
+
+
+def missing_device(url: str) -> str | None:
+    """A device path that is not there (known before anything is opened): what to say, else
+    None (network URLs and devices that exist)."""
+    if "://" in url or os.path.exists(url):
+        return None
+    return no_device(url)
 
 
 def _check_options(url: str, scheme: str, query: str) -> None:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 from typing import Any
 
+from p3dx.control.metrics import STARTUP_S
 from p3dx.control.mission import Mission
 
 __all__ = ["report_lines", "versus_paper"]
@@ -37,11 +38,23 @@ def report_lines(mission: Mission, metrics: dict[str, Any], kind: str,
     """The figures of a run, as ``p3dx run`` prints them: one line per robot and the paper's
     figure beside ours."""
     c = mission.controller
+    # A run too short for a steady state (a test, --duration) is measured over the moving
+    # samples of its second half (control.metrics.steady_windows): its figures are not the
+    # steady state's, so the columns do not say "ss" and nothing is compared with the paper.
+    fallback = bool(metrics.get("steady_fallback"))
     lines = [
         f"mission {mission.name}: {mission.description}",
         f"  {mission.n_robots} robots, {kind}, law {c.law} (kx {c.kx}, ky {c.ky}, ku {c.ku}, "
         f"kw {c.kw}), {mission.duration_s:g} s in {info.get('wall_s', 0):.1f} s wall",
-        f"  {'robot':<8}{'ss max':>9}{'rms':>8}{'alpha max':>11}{'l max':>8}"
+    ]
+    if fallback:
+        lines += [f"  no steady state in this run ({mission.duration_s:g} s: the start-up alone "
+                  f"is {STARTUP_S:g} s, and each stop or",
+                  "  formation change has its settle time); the figures below are over the "
+                  "moving samples",
+                  "  of its second half, not a steady state"]
+    lines += [
+        f"  {'robot':<8}{'max' if fallback else 'ss max':>9}{'rms':>8}{'alpha max':>11}{'l max':>8}"
         f"{'hold':>8}{'heading':>9}{'converge':>10}",
         f"  {'':<8}{'mm':>9}{'mm':>8}{'deg':>11}{'mm':>8}{'mm':>8}{'deg':>9}{'s':>10}",
     ]
@@ -56,7 +69,10 @@ def report_lines(mission: Mission, metrics: dict[str, Any], kind: str,
                  f"{_fmt(metrics['final_heading_error_deg'], 2):>9}"
                  f"{_fmt(metrics['t_converge_s']):>10}")
     paper = mission.paper_error_mm
-    if paper is not None:
+    if paper is not None and fallback:
+        lines.append(f"  paper: largest |ex|, |ey| after convergence < {paper:g} mm; not compared:"
+                     " no steady state here")
+    elif paper is not None:
         ss = metrics["ss_max_mm"]
         lines.append(f"  paper: largest |ex|, |ey| after convergence < {paper:g} mm; "
                      f"here {_fmt(ss)} mm{versus_paper(paper, ss)}")

@@ -18,8 +18,8 @@ from pathlib import Path
 from typing import Any
 
 from p3dx.control.mission import Mission
-from p3dx.driver.urls import UrlError, check_url
-from p3dx.errors import InputError, MissionFailure
+from p3dx.driver.urls import UrlError, check_url, missing_device
+from p3dx.errors import InputError, MissionFailure, RobotConnectionError
 from p3dx.mission import runner as R
 from p3dx.params import RobotParams, builtin_params
 
@@ -97,24 +97,48 @@ def robot_urls(mission: Mission, given: Sequence[str]) -> list[str]:
     if missing:
         raise InputError(f"no URL for robot(s) {', '.join(missing)}: give --robot NAME=URL for "
                          "every robot of the mission (or none, for emulated robots)")
+    # Every URL, then every device path, before any robot is opened or the operator asked:
+    # each one that cannot work is named, not only the first.
+    bad = []
     for name in names:
         try:
             check_url(urls[name])
         except UrlError as exc:
-            raise InputError(f"--robot {name}: {exc}") from None
+            bad.append(f"--robot {name}: {exc}")
+    if bad:
+        raise InputError("; ".join(bad))
+    missing = [f"--robot {n}: {text}" for n in names
+               if (text := missing_device(urls[n])) is not None]
+    if missing:
+        raise RobotConnectionError("; ".join(missing))
     return [urls[n] for n in names]
 
 
+#: the width a terminal has at least: the placement table fits it
+TERMINAL_COLUMNS = 80
+_URL_WIDTH = 26
+
+
+def _short(text: str, width: int) -> str:
+    """``text`` in ``width`` characters: a longer one keeps its end (a device's or a port's
+    distinguishing part) behind an ellipsis."""
+    return text if len(text) <= width else "…" + text[-(width - 1):]
+
+
 def placement(mission: Mission, urls: Sequence[str], a_m: float) -> list[str]:
-    """Where each real robot must stand before it moves, one line each (mission frame)."""
+    """Where each real robot must stand before it moves: a table that fits 80 columns, a
+    heading line and one line per robot (mission frame: its axle centre, where its odometry
+    starts, and heading; and the point the controller steers, ``a_m`` ahead of the axle)."""
     import math
 
-    lines = []
+    lines = [f"  {'robot':<6} {'URL':<{_URL_WIDTH}} {'axle x':>7} {'axle y':>7} {'facing':>7}"
+             f" {'point x':>8} {'point y':>8}"]
     for spec, url in zip(mission.robots, urls, strict=True):
         x, y, yaw = spec.start
         ax, ay, _ = R.axle_start(spec.start, a_m)
-        lines.append(f"  {spec.name:<6} {url:<28} axle centre ({ax:+.2f}, {ay:+.2f}), facing "
-                     f"{math.degrees(yaw):+.0f}°  (controlled point ({x:+.2f}, {y:+.2f}))")
+        lines.append(f"  {_short(spec.name, 6):<6} {_short(url, _URL_WIDTH):<{_URL_WIDTH}} "
+                     f"{ax:>+7.2f} {ay:>+7.2f} {math.degrees(yaw):>+6.0f}° {x:>+8.2f} "
+                     f"{y:>+8.2f}")
     return lines
 
 
@@ -224,6 +248,13 @@ def run_session(mission: Mission, setup: RunSetup) -> tuple[R.MissionRun, str]:
     """Run ``mission`` on the robots ``setup`` names; returns the run and what the robots
     were (for the report line). `MissionFailure` if a robot is lost or does not connect."""
     real = setup.real(mission)
+    urls: list[str] = []
+    if real:  # refused before anything is made (the log) or the operator is asked
+        if setup.robust:
+            raise InputError("--robust applies to emulated robots only")
+        if setup.usb_latency_ms is not None:
+            raise InputError("--usb-latency-ms applies to emulated robots only")
+        urls = robot_urls(mission, setup.robots)
     log = MissionLog(setup.log, wall_clock=real or setup.realtime) if setup.log else None
     writer = log.writer if log else None
     emulated: _Emulated | None = None
@@ -233,11 +264,6 @@ def run_session(mission: Mission, setup: RunSetup) -> tuple[R.MissionRun, str]:
     per_robot = mission_params(mission, setup.params)
     try:
         if real:
-            if setup.robust:
-                raise InputError("--robust applies to emulated robots only")
-            if setup.usb_latency_ms is not None:
-                raise InputError("--usb-latency-ms applies to emulated robots only")
-            urls = robot_urls(mission, setup.robots)
             a_m = (setup.params or builtin_params("p3dx-sh")).a_m
             if setup.confirm is not None:
                 setup.confirm(mission, urls, placement(mission, urls, a_m))
