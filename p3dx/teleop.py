@@ -119,7 +119,10 @@ class Blocked:
 
 @dataclass(frozen=True)
 class Quit:
-    pass
+    """End the session; ``interrupted``: by Ctrl-C, which a raw terminal delivers as a key
+    (the program then exits 130, as on SIGINT, not 0 as on Esc)."""
+
+    interrupted: bool = False
 
 
 Action = Drive | Stop | Speeds | ToggleMotors | EStop | Release | Blocked | Quit
@@ -151,7 +154,7 @@ class KeyMap:
     }
     COMMANDS: dict[str, Callable[[], Action]] = {
         "t": ToggleMotors, "b": EStop, "r": Release,
-        ESC: Quit, CTRL_C: Quit, CTRL_D: Quit,
+        ESC: Quit, CTRL_C: lambda: Quit(interrupted=True), CTRL_D: Quit,
     }
 
     def direction(self, key: str) -> tuple[int, int] | None:
@@ -530,12 +533,14 @@ class Session:
         self.last_drive_at: float | None = None
         self.timed_out_at: float | None = None
         self._timeout_type = CommandTimeout
+        self.interrupted = False  # quit by Ctrl-C
         robot.on_event(self.events.append)
 
     def apply(self, action: Action, now: float) -> bool:
         """Carry out ``action``; False means quit."""
         robot = self.robot
         if isinstance(action, Quit):
+            self.interrupted = action.interrupted
             return False
         if isinstance(action, Drive):
             ok = robot.set_velocity(action.v, action.w)

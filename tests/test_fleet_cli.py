@@ -115,3 +115,61 @@ def test_out_of_range_options_are_refused_before_anything_is_sent(args: list[str
     assert main(["fleet", "--fleet", "x", "--connect", "tcp/127.0.0.1:9", *args]) == 2
     err = capsys.readouterr().err
     assert f"{field}: expected" in err and err.count("\n") == 1, err
+
+
+class _Writes(io.StringIO):
+    """A terminal that records each write: a line must arrive whole."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.writes: list[str] = []
+
+    def isatty(self) -> bool:
+        return True
+
+    def write(self, text: str) -> int:
+        self.writes.append(text)
+        return super().write(text)
+
+
+def test_the_table_fits_80_columns_and_event_lines_arrive_whole() -> None:
+    """Issue 22: the table was 84 columns (wrapped on 80×24, stale lines when redrawn), and an
+    event line from Zenoh's thread could be cut by the main thread's ("starts in 0.97
+    smission exp-line-…")."""
+    import threading
+
+    from p3dx import fleet as FL
+    from p3dx.fleet.operator import Watcher
+    from p3dx.fleet.status import LiveTable, say_line
+
+    out = _Writes()
+    bus = FL.Bus("cols", FL.BusConfig())
+    try:
+        w = Watcher(bus, "cols", out=out)
+        w.states["r1"] = FL.StateMsg(
+            "r1", 1e12, 1, 1e12, (-12.345, 103.25, 0.0, -0.512, -2.5), 0.2, "follower",
+            mission="exp-line-123456789", k=1234567, err_m=1.2345, rejected=12345,
+            error="leader r9: no state for 2.0 s; stopped, waiting for it to come back " * 2)
+        table = w.table(["r1", "r2"])
+        assert max(len(line) for line in table.splitlines()) <= 79, table
+        assert "error: leader r9: no state" in table and "(not seen)" in table
+
+        def events() -> None:
+            for i in range(200):
+                w.say(f"  [r2] info: mission exp-line-1: accepted; starts in {i / 100:.2f} s")
+
+        th = threading.Thread(target=events)
+        th.start()
+        for _ in range(200):
+            say_line(out, "mission exp-line-1 (exp-line, 30 s, robots r1, r2) starts at 12:00")
+        th.join()
+        w.live = LiveTable(out)
+        w.live.show(table)
+        w.say("  [r1] warning: an event above the table")
+        assert all(text.endswith("\n") for text in out.writes if not text.startswith("\x1b"))
+        assert {line for line in out.getvalue().splitlines() if "starts" in line} == {
+            f"  [r2] info: mission exp-line-1: accepted; starts in {i / 100:.2f} s"
+            for i in range(200)} | {
+            "mission exp-line-1 (exp-line, 30 s, robots r1, r2) starts at 12:00"}
+    finally:
+        bus.close()

@@ -735,6 +735,29 @@ def test_terminating_the_bridge_stops_the_robot(bench: Bench) -> None:
     assert counters["received"] > 0 and counters["sent"] > 0 and counters["publish_errors"] == 0
 
 
+def test_sighup_and_a_link_lost_first_end_the_bridge_truthfully(loopback: None) -> None:
+    """Issue 22: SIGHUP (the terminal closed) ends the bridge as SIGTERM does, counters
+    included; and with the emulator killed first (the docs' `kill %2 %1`) nothing can stop
+    the robot over the link, so the bridge does not claim it did."""
+    for signum, lose_link in ((signal.SIGHUP, False), (signal.SIGTERM, True)):
+        bench = Bench(domain=DOMAIN + 4)
+        try:
+            if lose_link:
+                bench.server.stop()
+                bench.thread.join(5)
+                bench.server.close()
+                time.sleep(1.0)  # the driver sees the link go
+            bench.proc.send_signal(signum)
+            out, err = bench.proc.communicate(timeout=15)
+            assert bench.proc.returncode == 128 + signum, err
+            counters = json.loads(out.strip().splitlines()[-1])
+            assert counters["robot_closed"] is not lose_link and "received" in counters
+            if not lose_link:
+                assert wait_for(lambda b=bench: b.fw.state != "open", 3.0)
+        finally:
+            bench.close()
+
+
 def test_a_wall_shows_on_stall_and_the_front_bumpers(loopback: None) -> None:
     """Driven into a wall (the emulator's physics: blocked, stall bits, the bumper segment it
     touched), the robot says so on ``stall`` and ``front_bumpers``; not before."""

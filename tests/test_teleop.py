@@ -148,9 +148,21 @@ def test_estop_latches_until_released() -> None:
     assert ts.press("i") == Drive(pytest.approx(0.33), 0.0)
 
 
-@pytest.mark.parametrize("key", [ESC, "\x03", "\x04"])
-def test_quit_keys(key: str) -> None:
-    assert _state().press(key) == Quit()
+@pytest.mark.parametrize(("key", "interrupted"), [(ESC, False), ("\x03", True),
+                                                 ("\x04", False)])
+def test_quit_keys(key: str, interrupted: bool) -> None:
+    assert _state().press(key) == Quit(interrupted=interrupted)
+
+
+def test_ctrl_c_exits_130_after_closing(emulator: _Emulator) -> None:
+    term = _start(emulator)
+    try:
+        term.send(b"\x03")  # a raw terminal delivers Ctrl-C as this byte, not as SIGINT
+        assert term.proc.wait(5.0) == 130
+        _wait(lambda: emulator.fw.state == "wait", 1.0, "the firmware to see CLOSE")
+        term.wait_for("session closed", 1.0)
+    finally:
+        term.close()
 
 
 def test_t_toggles_motors_from_the_reported_state() -> None:

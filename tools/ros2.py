@@ -12,10 +12,11 @@ from __future__ import annotations
 
 import argparse
 import json
-import signal
+import sys
 import threading
 from typing import Any
 
+from p3dx.signals import on_signals
 from p3dx.tools.cli import ToolError
 from p3dx.tools.extras import require
 
@@ -79,7 +80,7 @@ def run(args: argparse.Namespace) -> int:
     stop = threading.Event()
     received: list[int] = []
 
-    def on_signal(signum: int, frame: Any) -> None:
+    def on_signal(signum: int) -> None:
         received.append(signum)
         stop.set()
 
@@ -97,21 +98,22 @@ def run(args: argparse.Namespace) -> int:
         # Type=notify units (docs/deployment.md): ready once served
         systemd.notify(f"READY=1\nSTATUS=node {ready['node']} on domain {ready['domain']}")
 
-    # SIGINT and SIGTERM end the serving loop; the robot is then stopped and closed in order.
-    previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
-    try:
-        counters = serve(options, stop, args.duration, on_ready)
-    except ParamsError as exc:
-        raise ToolError(str(exc)) from None
-    finally:
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
+    # SIGINT, SIGTERM and SIGHUP (the terminal closed) end the serving loop; the robot is then
+    # stopped and closed in order, and the counters printed.
+    with on_signals(on_signal):
+        try:
+            counters = serve(options, stop, args.duration, on_ready)
+        except ParamsError as exc:
+            raise ToolError(str(exc)) from None
     if args.json:
         print(json.dumps(counters), flush=True)
     else:
-        print("p3dx ros2: robot stopped, motors off; cmd_vel received {received}, sent "
-              "{sent}, clamped {clamped}, rejected {rejected}, refused {refused}".format(
-                  **counters), flush=True)
+        end = ("robot stopped, motors off" if counters["robot_closed"] else
+               "the link to the robot was already lost: nothing could be sent (the robot's "
+               "firmware stops it 2 s after its last packet)")
+        print(f"p3dx ros2: {end}; cmd_vel received {{received}}, sent {{sent}}, clamped "
+              "{clamped}, rejected {rejected}, refused {refused}".format(**counters),
+              flush=True)
     return 128 + received[0] if received else 0
 
 
@@ -130,4 +132,16 @@ def mission_fleet(fleet: Any, mission: Any) -> tuple[Any, Any]:
         bridge = MissionBridge(mission, fleet.names, distro=_distro(None))
     except ValueError as exc:
         raise ToolError(f"--ros2: {exc}") from None
+    print(served_line(bridge), file=sys.stderr, flush=True)
     return Ros2Fleet(fleet, bridge), bridge
+
+
+def served_line(bridge: Any) -> str:
+    """What ``run --ros2`` serves, in one line: the robots' nodes and the mission's topics."""
+    from p3dx.ros2 import maps
+
+    nodes = ", ".join(f"/{ns}/p3dx" for ns in bridge.namespaces)
+    odoms = ", ".join(maps.ros_name(ns, "odom") for ns in bridge.namespaces)
+    return (f"p3dx run: on ROS 2, DDS domain {bridge.context.domain} "
+            f"({bridge.context.distro}): nodes {nodes} (odometry {odoms}, tf, sonar, battery; "
+            "no command topics) and /p3dx_mission (/mission/reference, /mission/desired)")

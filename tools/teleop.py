@@ -29,6 +29,7 @@ import math
 import sys
 import time
 
+from p3dx.errors import EXIT_INTERRUPTED
 from p3dx.signals import Unwind
 from p3dx.teleop import Notices, Screen, Session, TeleopState, help_lines, notices_to, raw_terminal
 from p3dx.tools.cli import ToolError
@@ -70,6 +71,7 @@ def run(args: argparse.Namespace) -> int:
                         "(run it in a terminal, not from a pipe or a service)")
     fd = stdin.fileno()
     screen = Screen(sys.stdout)
+    session: Session | None = None
     with Unwind() as signals:
         screen.write(f"p3dx teleop: connecting to {args.url} ...\n")
         try:
@@ -105,4 +107,5 @@ def run(args: argparse.Namespace) -> int:
         screen.write("p3dx teleop: robot stopped, motors off, session closed\n")
     if signals.received is not None:
         return 128 + signals.received
-    return 0
+    # Ctrl-C (a key in a raw terminal) exits 130, as an interrupt does in every command
+    return EXIT_INTERRUPTED if session is not None and session.interrupted else 0

@@ -21,7 +21,7 @@ import yaml
 
 from p3dx.errors import Failure
 from p3dx.fleet.config import ConfigError
-from p3dx.fleet.status import LiveTable, header, running, waiting_for, watch
+from p3dx.fleet.status import LiveTable, header, running, say_line, waiting_for, watch
 
 #: where a fleet config is looked for when none is given
 FLEET_ENV = "P3DX_FLEET"
@@ -235,8 +235,8 @@ class Watcher:
             self.say(f"  [{msg.sender}] {msg.level}: {msg.text}")
 
     def print(self, line: str) -> None:
-        """A line of the command's output."""
-        print(line, file=self.out, flush=True)
+        """A line of the command's output, written whole (`p3dx.fleet.status.say_line`)."""
+        say_line(self.out, line)
 
     def say(self, line: str) -> None:
         """An event line; the live table (if any) is redrawn below it."""
@@ -244,7 +244,7 @@ class Watcher:
         if live is not None:
             live.above(line)
         else:
-            print(line, file=self.out, flush=True)
+            say_line(self.out, line)
 
     def _on_alive(self, robot: str, alive: bool) -> None:
         with self.changed:
@@ -321,9 +321,9 @@ class Watcher:
         line = f"{what}: accepted by {', '.join(accepted) or 'nobody'}"
         if missing:
             line += f"; no answer from {', '.join(sorted(missing))}"
-        print(line, file=self.out, flush=True)
+        say_line(self.out, line)
         for r in rejected:
-            print(f"{what}: rejected by {r}: {got[r][1]}", file=self.out, flush=True)
+            say_line(self.out, f"{what}: rejected by {r}: {got[r][1]}")
         return 0 if robots and not missing and not rejected else 1
 
     def table(self, names: list[str] | None = None) -> str:
@@ -331,8 +331,10 @@ class Watcher:
             states = dict(self.states)
             alive = set(self.alive)
         names = names or sorted(set(states) | alive)
-        lines = [f"  {'robot':<8}{'mode':<12}{'k':>6}{'x m':>9}{'y m':>9}{'err mm':>9}"
-                 f"{'u m/s':>8}{'w deg/s':>9}{'rej':>5}  error"]
+        # Rows of 72 columns; a robot's error on a line of its own under its row (a
+        # terminal's LiveTable wraps what is longer than its 79 columns).
+        lines = [f"  {'robot':<8}{'mode':<12}{'k':>6}{'x m':>8}{'y m':>8}{'err mm':>8}"
+                 f"{'u m/s':>8}{'w deg/s':>9}{'rej':>5}"]
         for name in names:
             s = states.get(name)
             if s is None:
@@ -342,9 +344,11 @@ class Watcher:
             k = "-" if s.k is None else str(s.k)
             age = time.time() - s.t
             mode = s.mode if age < 1.0 else f"{s.mode}?{age:.0f}s"
-            lines.append(f"  {name:<8}{mode:<12}{k:>6}{s.state[0]:>9.3f}{s.state[1]:>9.3f}"
-                         f"{err:>9}{s.state[3]:>8.3f}{math.degrees(s.state[4]):>9.1f}"
-                         f"{s.rejected:>5}  {s.error or ''}")
+            lines.append(f"  {name[:8]:<8}{mode[:11]:<12}{k[-6:]:>6}{s.state[0]:>8.2f}"
+                         f"{s.state[1]:>8.2f}{err[:7]:>8}{s.state[3]:>8.3f}"
+                         f"{math.degrees(s.state[4]):>9.1f}{s.rejected:>5}")
+            if s.error:
+                lines.append(f"  {'':<8}error: {s.error}")
         return "\n".join(lines)
 
 

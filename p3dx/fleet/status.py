@@ -12,6 +12,38 @@ from typing import Any
 RUN_MODES = ("waiting", "track", "posture", "leader-lost")
 
 
+#: every line to the terminal is written whole, under this lock: Zenoh's threads print the
+#: robots' events while the main thread prints its own lines and redraws the table
+OUT_LOCK = threading.RLock()
+#: the columns the table takes at most: an 80-column terminal wraps a line of 80 on some
+#: terminals, and a line the terminal wrapped leaves stale ones when the table is redrawn
+#: (the cursor goes back over the lines written, not the rows they took)
+TABLE_COLUMNS = 79
+
+
+def say_line(out: Any, line: str) -> None:
+    """``line`` and its newline in one write (print() makes two, which another thread's
+    line can come between: "starts in 0.97 smission exp-line-…")."""
+    with OUT_LOCK:
+        out.write(line + "\n")
+        out.flush()
+
+
+def wrapped(text: str, width: int = TABLE_COLUMNS) -> str:
+    """Every line of ``text`` within ``width`` columns, a longer one wrapped (not cut)."""
+    import textwrap
+
+    out = []
+    for line in text.split("\n"):
+        if len(line) <= width:
+            out.append(line)
+        else:
+            indent = " " * min(len(line) - len(line.lstrip()) + 4, 20)
+            out += textwrap.wrap(line, width, subsequent_indent=indent,
+                                 break_on_hyphens=False) or [""]
+    return "\n".join(out)
+
+
 class LiveTable:
     """The status table: redrawn in place on a terminal (cursor up, clear), one plain block
     per update when stdout is not one (a pipe, a log). Event lines go above it."""
@@ -20,9 +52,11 @@ class LiveTable:
         self.out = out
         self.tty = bool(getattr(out, "isatty", lambda: False)())
         self.drawn = 0  # lines of the table on the screen now
-        self._lock = threading.Lock()
+        self._lock = OUT_LOCK
 
     def show(self, text: str) -> None:
+        if self.tty:  # a terminal's 80 columns; a pipe gets the lines whole
+            text = wrapped(text)
         with self._lock:
             if self.tty and self.drawn:
                 self.out.write(f"\x1b[{self.drawn}F\x1b[J")

@@ -41,8 +41,9 @@ def counters(node: RobotNode) -> dict[str, int]:
 
 
 def serve(options: ServeOptions, stop: threading.Event, duration_s: float | None = None,
-          on_ready: Callable[[dict[str, Any]], None] | None = None) -> dict[str, int]:
-    """Serve until ``stop`` is set (or ``duration_s`` passed); the node's final `counters`.
+          on_ready: Callable[[dict[str, Any]], None] | None = None) -> dict[str, Any]:
+    """Serve until ``stop`` is set (or ``duration_s`` passed); the node's final `counters`,
+    and ``robot_closed``: whether the link was up at the end (stop, ENABLE 0, CLOSE sent).
     ValueError for a bad namespace; `p3dx.params.ParamsError` for bad parameters."""
     from p3dx.driver import Robot
 
@@ -68,6 +69,10 @@ def serve(options: ServeOptions, stop: threading.Event, duration_s: float | None
                 systemd.serve(stop, duration_s)
             finally:
                 node.close()
-            return counters(node)
+            result: dict[str, Any] = dict(counters(node))
         finally:
+            # A link already lost cannot carry the stop: the caller says what is true then.
+            linked = robot.connected
             robot.close()
+    result["robot_closed"] = linked
+    return result
