@@ -25,6 +25,7 @@ from .mission_spec import (
     MAX_NAME_CHARS,
     MAX_ROBOTS,
     MAX_SEGMENTS,
+    MAX_SPEED_MPS,
     MAX_T0_S,
     MAX_TEXT_CHARS,
     MIN_T0_S,
@@ -192,6 +193,13 @@ def _xy_list(f: _Fields, key: str) -> list[tuple[float, float]]:
     return out
 
 
+def _speed(f: _Fields, *, stop: bool = False) -> float:
+    """A segment's speed: > 0 (``stop``: >= 0), at most MAX_SPEED_MPS."""
+    if stop:
+        return f.number("speed_mps", lo=0, hi=MAX_SPEED_MPS)
+    return f.number("speed_mps", positive=True, hi=MAX_SPEED_MPS)
+
+
 def _direction(f: _Fields) -> int:
     return {"ccw": 1, "cw": -1}[f.text("direction", "ccw", choices=("ccw", "cw"))]
 
@@ -243,22 +251,22 @@ def _segment(where: str, item: Any, source: str) -> list[T.Segment]:
     f = _Fields(body, f"{where}.{kind}", source)
     seg: list[T.Segment]
     if kind == "line":
-        seg = [T.Line(f.number("speed_mps", lo=0), duration=f.number("duration_s", None, lo=0),
+        seg = [T.Line(_speed(f, stop=True), duration=f.number("duration_s", None, lo=0),
                       length=f.number("length_m", None, lo=0), heading=_maybe_deg(f, "heading_deg"),
                       start=_maybe_xy(f, "start"))]
     elif kind == "circle":
-        seg = [T.Circle(f.number("radius_m", positive=True), f.number("speed_mps", positive=True),
+        seg = [T.Circle(f.number("radius_m", positive=True), _speed(f),
                         duration=f.number("duration_s", None, lo=0),
                         turns=f.number("turns", None, lo=0), direction=_direction(f),
                         start_angle=_maybe_deg(f, "start_angle_deg"),
                         centre=_maybe_xy(f, "centre"))]
     elif kind == "eight":
-        seg = [T.Eight(f.number("radius_m", positive=True), f.number("speed_mps", positive=True),
+        seg = [T.Eight(f.number("radius_m", positive=True), _speed(f),
                        laps=f.number("laps", 1.0, lo=0), heading=_maybe_deg(f, "heading_deg"),
                        start=_maybe_xy(f, "start"))]
     elif kind == "lemniscate":
         seg = [T.Lemniscate(f.number("half_width_m", positive=True),
-                            f.number("speed_mps", positive=True),
+                            _speed(f),
                             laps=f.number("laps", 1.0, lo=0),
                             kind=f.text("kind", "gerono", choices=("gerono", "bernoulli")),  # type: ignore[arg-type]
                             heading=_maybe_deg(f, "heading_deg"), centre=_maybe_xy(f, "centre"))]
@@ -271,7 +279,7 @@ def _segment(where: str, item: Any, source: str) -> list[T.Segment]:
         seg = [T.Turn(math.radians(f.number("heading_deg")), f.number("duration_s", positive=True))]
     elif kind == "polyline":
         rate = f.number("turn_rate_dps", None, positive=True)
-        seg = T.polyline(_xy_list(f, "points_m"), f.number("speed_mps", positive=True),
+        seg = T.polyline(_xy_list(f, "points_m"), _speed(f),
                          pause=f.number("pause_s", 0.0, lo=0),
                          turn_rate=None if rate is None else math.radians(rate),
                          final_heading=_maybe_deg(f, "final_heading_deg"))
@@ -457,8 +465,9 @@ def parse_mission(data: Any, source: str = "<mission>") -> Mission:
     if emu.has("theta_scale"):
         for where, item in emu.items("theta_scale", MAX_ROBOTS):
             if (not isinstance(item, list) or len(item) != 6
-                    or not all(isinstance(v, int | float) and v > 0 for v in item)):
-                raise MissionError(f"{source}: {where}: expected a list of 6 factors > 0, "
+                    or not all(isinstance(v, int | float) and not isinstance(v, bool)
+                               and _finite(v) and v > 0 for v in item)):
+                raise MissionError(f"{source}: {where}: expected a list of 6 finite factors > 0, "
                                    f"got {quote(item)}")
             scale.append(tuple(float(v) for v in item))
         if len(scale) != n:

@@ -46,6 +46,9 @@ MAX_NAME_CHARS = 64
 ROBOT_NAME_RULE = "a letter, then up to 31 letters, digits or _"
 ROBOT_NAME_RE = re.compile(r"[A-Za-z][A-Za-z0-9_]{0,31}")
 MAX_TEXT_CHARS = 2000
+#: A reference speed past any ground robot's (a P3-DX tops out near 1.5 m/s): a speed of
+#: 1e308 would make a segment last no time at all and turn it silently into a hold.
+MAX_SPEED_MPS = 10.0
 
 
 # ---------------------------------------------------------------------------------------------

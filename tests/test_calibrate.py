@@ -120,8 +120,12 @@ def test_emulated_run_fits_a_small_space(tmp_path: Path,
     assert cli.main(argv) == 2
     err = capsys.readouterr().err
     assert "theta5 is not excited" in err and "--force" in err
+    # the run's log is kept, and the hint forces from it, without driving the robot again
+    assert f"p3dx calibrate --log {log} --out {tmp_path / 'r.yaml'} --force" in err
     assert not (tmp_path / "r.yaml").exists()
-    assert cli.main(argv + ["--force"]) == 0
+    assert cli.main(argv + ["--force"]) == 2  # the same command again: its log exists
+    assert "the file exists" in capsys.readouterr().err
+    assert cli.main(argv + ["--force", "--overwrite"]) == 0
     res = json.loads(capsys.readouterr().out)
     assert res["forced"] and any("theta5" in p for p in res["problems"])
     assert (tmp_path / "r.yaml").read_text().startswith("# NOT VALIDATED: written with --force")

@@ -7,6 +7,7 @@ option, a URL), 1 for a failure while running; one line on stderr naming what is
 from __future__ import annotations
 
 import logging
+import re
 import socket
 import sys
 import threading
@@ -422,3 +423,98 @@ def test_a_missing_extra_is_named_the_same_way_before_anything_is_made(
                                f"is not installed): pip install 'p3dx-bridge[{extra}]' (in a "
                                f"clone: pip install -e '.[{extra}]')\n"), err
     assert list(tmp_path.iterdir()) == []  # no fleet-demo/, no robot.yaml, no log
+
+
+CIRCLE = "- circle: {radius_m: 5.0, speed_mps: 0.2625, turns: 1, direction: ccw}"
+
+
+@pytest.mark.parametrize(("old", "new", "field", "expected"), [
+    (CIRCLE, "- polyline: {points_m: [[0, 0], [.nan, 1]], speed_mps: 0.3}",
+     "reference.segments[0].polyline.points_m[1]", "numbers within"),
+    (CIRCLE, "- polyline: {points_m: [[0, 0], [5, .inf]], speed_mps: 0.3}",
+     "reference.segments[0].polyline.points_m[1]", "numbers within"),
+    (CIRCLE, "- circle: {radius_m: 5.0, speed_mps: 1.0e308, turns: 1}",
+     "reference.segments[0].circle.speed_mps", "expected a number <= 10"),
+    ("controller:", "emulator: {theta_scale: [[.inf, 1, 1, 1, 1, 1], [1, 1, 1, 1, 1, 1], "
+     "[1, 1, 1, 1, 1, 1]]}\ncontroller:", "emulator.theta_scale[0]", "6 finite factors > 0"),
+])
+@pytest.mark.parametrize("command", ["run", "check"])
+def test_a_number_no_mission_can_use_names_the_file_and_field_exit_2(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str], old: str, new: str, field: str,
+        expected: str, command: str) -> None:
+    path = tmp_path / "mine.yaml"
+    assert old in MISSION
+    path.write_text(MISSION.replace(old, new))
+    rc, err = _rc_err(capsys, [command, str(path)])
+    assert rc == 2 and err.startswith(f"p3dx {command}: {path}: {field}: ") and expected in err, err
+    assert err.count("\n") == 1
+
+
+@pytest.mark.parametrize("command", ["decode", "plot"])
+def test_an_empty_file_is_said_to_be_empty(tmp_path: Path, command: str,
+                                           capsys: pytest.CaptureFixture[str]) -> None:
+    path = tmp_path / "run.mcap"
+    path.write_bytes(b"")
+    rc, err = _rc_err(capsys, [command, str(path)])
+    assert rc == 2 and err == f"p3dx {command}: {path}: empty file (0 bytes): nothing was " \
+                              "logged in it\n", err
+
+
+def test_keys_made_inside_a_git_checkout_keep_the_private_keys_out_of_it(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+        capsys: pytest.CaptureFixture[str]) -> None:
+    import shutil
+    import subprocess
+
+    pytest.importorskip("cryptography")
+    git = shutil.which("git")
+    if git is None:
+        pytest.skip("no git on this machine")
+    subprocess.run([git, "init", "-q", str(tmp_path)], check=True)
+    monkeypatch.chdir(tmp_path)
+    assert cli.main(["fleet", "keys", "keys", "--robots", "r1", "--operators", "op"]) == 0
+    listed = subprocess.run([git, "status", "--porcelain", "--untracked-files=all"],
+                            capture_output=True, text=True, check=True).stdout
+    assert "keys/ca.pem" in listed and "keys/r1.pem" in listed  # certificates may be shared
+    assert ".key" not in listed.replace(".gitignore", ""), listed  # private keys may not
+
+
+@pytest.mark.parametrize("action", [["status", "--once"], ["estop"], ["stop"]])
+def test_a_fleet_with_no_robot_is_a_p3dx_fleet_error(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str], action: list[str]) -> None:
+    pytest.importorskip("zenoh")
+    probe = socket.socket()
+    probe.bind(("127.0.0.1", 0))
+    port = probe.getsockname()[1]
+    probe.close()  # nobody listens there: no robot will be seen
+    fleet = tmp_path / "fleet.yaml"
+    fleet.write_text(f"fleet: lonely\nzenoh: {{connect: [tcp/127.0.0.1:{port}]}}\n")
+    rc, err = _rc_err(capsys, ["fleet", "--config", str(fleet), *action, "--timeout", "0.5"])
+    assert rc == 1 and err.startswith(f"p3dx fleet: {action[0]}: no robot of fleet lonely "
+                                      "seen"), err
+
+
+def test_checks_table_fits_80_columns_and_says_what_its_accelerations_are(
+        capsys: pytest.CaptureFixture[str]) -> None:
+    assert cli.main(["check", "exp-right-angle"]) == 0
+    out = capsys.readouterr().out
+    assert max(len(line) for line in out.splitlines()) <= 80, out
+    # straight lines at one speed, starts and stops left out: the zeros are explained
+    rows = [line.split() for line in out.splitlines() if re.match(r"  r\d ", line)]
+    assert rows and all(float(row[6]) == 0.0 for row in rows)
+    assert "accelerations while the reference moves: 0.00 is a constant\n  speed" in out
+
+
+def test_calibrate_says_how_far_each_theta_is_from_nominal(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "fit.yaml"
+    assert cli.main(["calibrate", "--emulated", "--theta-scale", "1.1,0.9,1,1,1.2,1",
+                     "--noise", "0", "--out", str(out), "--quiet"]) == 0
+    table = capsys.readouterr().out
+    assert "vs nominal" in table.splitlines()[1]
+    rows = {line.split()[0]: line.split()[4] for line in table.splitlines()
+            if line.startswith("  theta")}
+    # the emulated robot's theta is the nominal one scaled: the column says by how much
+    assert float(rows["theta1"].rstrip("%")) == pytest.approx(10.0, abs=1.0)
+    assert float(rows["theta2"].rstrip("%")) == pytest.approx(-10.0, abs=1.0)
+    assert float(rows["theta5"].rstrip("%")) == pytest.approx(20.0, abs=10.0)

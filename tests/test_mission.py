@@ -110,7 +110,7 @@ def test_steady_windows_run_between_transitions() -> None:
         (lambda d: d.__setitem__("robots", d["robots"][:1]),
          ["formation", "one robot has no formation"]),
         (lambda d: d.__setitem__("emulator", {"theta_scale": [[1, 1]]}),
-         ["emulator.theta_scale[0]", "6 factors"]),
+         ["emulator.theta_scale[0]", "6 finite factors"]),
         # Issue 20: a first polyline's first point silently replaced reference.start.
         (lambda d: d["reference"].__setitem__("segments", [{"polyline": {
             "points_m": [[2.0, 1.0], [6.0, 1.0]], "speed_mps": 0.3}}]),

@@ -185,9 +185,13 @@ def run(args: argparse.Namespace) -> int:
     if problems and not args.force:
         print(format_report(cal, nominal=base.theta, truth=res["truth"],
                             excitation_s=res["excitation_s"]), file=sys.stderr)
+        # A run was recorded: forcing it needs no second run, only its log fitted again.
+        recorded = res["log"] and (args.url or args.emulated)
+        anyway = (f"p3dx calibrate --log {res['log']} --out {args.out} --force" if recorded
+                  else "--force")
         raise ToolError(f"{res['kind']}: not writing {args.out}: the data do not support this "
                         "theta:\n  " + "\n  ".join(problems) + "\n(calibrate with a fuller "
-                        "excitation, or write it anyway with --force)")
+                        f"excitation, or write it anyway with {anyway})")
     when = time.strftime("%Y-%m-%d %H:%M")
     comment = yaml_comment(cal, when=when, excitation_s=res["excitation_s"])
     if problems:

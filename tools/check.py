@@ -48,8 +48,14 @@ def print_report(mission: Mission, result: Feasibility, out: Any) -> None:
                                        zip(keys, widths, strict=True)), file=out)
     first = result.peaks[result.names[0]]
     print(f"  {'limit':<8}" + "".join(f"{first[k][1 + 1]:>{w}.2f}" for k, w in
-                                      zip(keys, widths, strict=True))
-          + "   (largest need; nearest: smallest distance)", file=out)
+                                      zip(keys, widths, strict=True)), file=out)
+    # What the columns are, under the table (it fits 80 columns): a straight line at one
+    # speed needs no acceleration, and the steps at starts and stops are not counted
+    # (control.feasibility), so 0.00 there is the truth, not a gap.
+    print("  (each robot's largest need over the mission; nearest: its smallest distance\n"
+          "  to another robot; accelerations while the reference moves: 0.00 is a constant\n"
+          "  speed and turn rate; its starts and stops are steps the firmware ramps at its\n"
+          "  ceiling)", file=out)
     if not result.ok:
         print(result.message(mission.source), file=out)
 

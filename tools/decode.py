@@ -146,6 +146,8 @@ def _input_chunks(args: argparse.Namespace) -> Iterator[Chunk]:
 
         if not Path(name).is_file():
             raise ToolError(f"{name}: no such file")
+        if Path(name).stat().st_size == 0:  # not "truncated": nothing was ever written to it
+            raise ToolError(f"{name}: empty file (0 bytes): nothing was logged in it")
         for rec in read_raw(name):
             yield (rec.robot, "robot" if rec.direction == "rx" else "client", rec.t, rec.data)
         if _mcap_truncated(Path(name)):
@@ -160,6 +162,8 @@ def _input_chunks(args: argparse.Namespace) -> Iterator[Chunk]:
         if not path.is_file():
             raise ToolError(f"{name}: no such file")
         data = path.read_bytes()
+        if not data:
+            raise ToolError(f"{name}: empty file (0 bytes): nothing to decode")
     if args.hex:
         data = parse_hex(data.decode("ascii", errors="replace"), name)
     yield (None, args.source, None, data)

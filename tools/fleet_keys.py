@@ -84,6 +84,12 @@ def run(args: argparse.Namespace) -> int:
             role = "robot" if n in args.robots else "operator"
             path = issue(directory, ca, n, role, hosts.get(n, ()), args.days)
             print(f"{role} {n}: {path}, {directory / (n + '.key')}")
+        ignore = directory / ".gitignore"
+        if not ignore.exists():
+            # keys/ made inside a clone (the walkthrough does) must not be committed with it
+            ignore.write_text("# written by p3dx fleet keys: private keys never go into a "
+                              "repository\n*.key\n")
+            print(f"{ignore}: the private keys (*.key) are kept out of git")
     except OSError as exc:
         raise ToolError(f"keys: {exc.filename}: {exc.strerror}") from None
     print("\nIn each daemon's YAML (certificate and key of that robot), and in the fleet "

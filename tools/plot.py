@@ -104,6 +104,8 @@ def run(args: argparse.Namespace) -> int:
     for log in args.log:
         if not Path(log).is_file():
             raise ToolError(f"{log}: no such file")
+        if Path(log).stat().st_size == 0:
+            raise ToolError(f"{log}: empty file (0 bytes): nothing was logged in it")
     skipped: list[str] = []
     plots = mission_plots(args.log, args.mission, skipped=skipped)
     outs = output_names(args.log, plots, args.out)

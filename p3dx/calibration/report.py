@@ -55,14 +55,18 @@ def format_report(cal: Calibration, *, nominal: Sequence[float] = THETA_PAPER,
                   truth: Sequence[float] | None = None,
                   excitation_s: float | None = None) -> str:
     """A human-readable table of the result."""
-    head = f"  {'':8}{'nominal':>13}{'estimate':>13}{'std err':>11}"
+    # "vs nominal": how far each estimate is from the nominal theta, said rather than left to
+    # the reader (a mission's log can move the small coupling terms θ3, θ5 by tens of %)
+    head = f"  {'':8}{'nominal':>13}{'estimate':>13}{'std err':>11}{'vs nominal':>12}"
     if truth is not None:
         head += f"{'true':>13}{'error':>10}"
         errs = theta_errors(cal.theta, truth)
     out = [f"theta of {cal.robot}" + (f" from {cal.source}" if cal.source else ""), head]
     for i in range(6):
+        off = (f"{100 * (cal.theta[i] / nominal[i] - 1):>+11.1f}%"  # + : larger in size
+               if nominal[i] else f"{'-':>12}")
         row = (f"  theta{i + 1:<3}{nominal[i]:>13.6g}{cal.theta[i]:>13.6g}"
-               f"{cal.stderr[i]:>11.2g}")
+               f"{cal.stderr[i]:>11.2g}{off}")
         if truth is not None:
             e = errs[i]
             row += f"{truth[i]:>13.6g}" + (f"{e * 100:>9.2f}%" if i in (0, 1, 3, 5)

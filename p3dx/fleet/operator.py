@@ -382,9 +382,8 @@ def stop_every_robot(w: Watcher, estop: bool, timeout: float) -> int:
         w.print(f"{action}: the fleet's robots are not listed in its config (robots: in the "
                 f"fleet file): sent to those seen within {timeout:g} s")
     missing = w.send(msg, robots, timeout, also_seen=True, at_least=0.0 if listed else timeout)
-    if not robots:
-        w.print(f"{action}: no robot of fleet {w.fleet} seen (sent anyway)")
-        return 1
+    if not robots:  # an error, said as every command's are ("p3dx fleet: ...", stderr)
+        raise FleetFailure(f"{action}: no robot of fleet {w.fleet} seen (sent anyway)")
     code = w.verdict(action, msg, robots, missing)
     if estop:
         w.print(f"estop: id {msg.id}, latched by every robot that got it (and learned by the "
@@ -401,9 +400,9 @@ def status(w: Watcher, once: bool, timeout: float) -> int:
     with w.lock:
         seen = set(w.alive) | set(w.states)
     if not seen:
-        w.print(f"status: no robot of fleet {w.fleet} seen on "
-                f"{', '.join(w.bus.config.connect) or '-'} (daemons running? endpoints right?)")
-        return 1
+        raise FleetFailure(f"status: no robot of fleet {w.fleet} seen on "
+                           f"{', '.join(w.bus.config.connect) or '-'} (daemons running? "
+                           "endpoints right?)")
     if once:
         w.print(w.table())
         # each daemon's clock message comes twice a second
