@@ -69,7 +69,9 @@ def test_the_readme_fleet_walkthrough_runs_verbatim(tmp_path: Path) -> None:
     assert all(re.search(rf"r{i}\s+idle", status) for i in (1, 2, 3)), status
     watched = out["p3dx fleet start exp-line --duration 6 --in 1"]
     assert "start: accepted by r1, r2, r3" in watched
-    assert "ss max" in watched and "mission done" in watched, watched  # p3dx run's figures
+    # p3dx run's figures; 6 s are too short for a steady state, and the table says so
+    assert "no steady state in this run" in watched and "mission done" in watched, watched
+    assert "ss max" not in watched and "times the paper's" not in watched
     assert re.search(r"\n  r2 +\d+\.\d", watched), watched
     assert "accepted by r1, r2, r3" in out["p3dx fleet formation \"{column: {spacing_m: 0.8}}\""]
     assert "estop: accepted by r1, r2, r3" in out["p3dx fleet estop"]

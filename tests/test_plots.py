@@ -30,7 +30,7 @@ def _short_run(mission: str, duration: float):  # -> MissionRun, Mission
 def test_the_reference_is_drawn_over_the_robots_and_the_mission_named() -> None:
     import matplotlib.pyplot as plt
 
-    from p3dx.tools.plotting import figure_run
+    from p3dx.plots import figure_run
 
     result, mission = _short_run("sim-eight", 20.0)
     fig = figure_run(mission, result.record, result.names)
@@ -206,7 +206,7 @@ def _drawn(plot) -> dict[str, tuple]:  # robot -> (t of its error line, its traj
     "shapes" the formation snapshots (unlabelled solid lines) as arrays of points."""
     import matplotlib.pyplot as plt
 
-    from p3dx.tools.plotting import figure_run
+    from p3dx.plots import figure_run
 
     fig = figure_run(None, plot.record, plot.names, title=plot.title)
     try:

@@ -573,3 +573,14 @@ def test_the_quick_start_installs_every_extra_the_pages_need() -> None:
     assert wanted  # the pages do use extras (plot, fleet, ros2)
     missing = {extra: where for extra, where in wanted.items() if extra not in installed}
     assert not missing, f"the Quick start's {first!r} does not install: {missing}"
+
+
+def test_the_missions_page_shows_the_example_mission_it_copies() -> None:
+    """docs/missions.md's "A mission from scratch" shows fixtures/examples/square.yaml, which
+    its commands copy and run: the two must not drift apart."""
+    page = (ROOT / "docs" / "missions.md").read_text()
+    section = page.split("## A mission from scratch", 1)[1]
+    shown = section.split("```yaml\n", 1)[1].split("```", 1)[0]
+    example = (ROOT / "fixtures" / "examples" / "square.yaml").read_text()
+    assert shown.strip() == "\n".join(
+        line for line in example.splitlines() if not line.startswith("#")).strip()

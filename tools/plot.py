@@ -99,7 +99,7 @@ def run(args: argparse.Namespace) -> int:
     from p3dx.tools.extras import require
 
     require("matplotlib", "plot")
-    from p3dx.tools.plotting import plot_run
+    from p3dx.plots import plot_run
 
     for log in args.log:
         if not Path(log).is_file():
@@ -123,6 +123,8 @@ def run(args: argparse.Namespace) -> int:
     for line in skipped:
         print(f"no figure: {line}", file=sys.stderr)
     for plot, out in zip(plots, outs, strict=True):
-        plot_run(None, plot.record, plot.names, out, title=plot.title)
+        duration = (plot.info or {}).get("duration_s")  # to say when a run ended early
+        plot_run(None, plot.record, plot.names, out, title=plot.title,
+                 duration_s=float(duration) if duration is not None else None)
         print(out)
     return 0

@@ -218,7 +218,7 @@ def run(args: argparse.Namespace) -> int:
     else:
         print("\n".join(report_lines(mission, metrics, kind, mission_run.info)))
     if args.plot:
-        from p3dx.tools.plotting import plot_run
+        from p3dx.plots import plot_run
 
         plot_run(mission, mission_run.record, mission_run.names, args.plot)
         if not args.json:
