@@ -153,8 +153,15 @@ def test_the_table_fits_80_columns_and_event_lines_arrive_whole() -> None:
             mission="exp-line-123456789", k=1234567, err_m=1.2345, rejected=12345,
             error="leader r9: no state for 2.0 s; stopped, waiting for it to come back " * 2)
         table = w.table(["r1", "r2"])
-        assert max(len(line) for line in table.splitlines()) <= 79, table
+        rows = [line for line in table.splitlines() if "error:" not in line]
+        assert max(len(line) for line in rows) <= 79, table  # the columns fit
         assert "error: leader r9: no state" in table and "(not seen)" in table
+        on_screen = _Writes()
+        LiveTable(on_screen).show("12:00:00  mission m  waiting: " + "r3 left it; " * 12
+                                  + "\n" + table)
+        shown = on_screen.getvalue().splitlines()
+        assert max(len(line) for line in shown) <= 79, shown  # long lines wrapped, not cut
+        assert "come back" in on_screen.getvalue()  # the end of the error is still there
 
         def events() -> None:
             for i in range(200):

@@ -49,8 +49,9 @@ def test_numbers_out_of_range_are_refused_where_they_are_read(segment: dict,
 
 
 def test_a_reference_whose_numbers_combine_out_of_range_is_refused() -> None:
-    # each number within range, the path 3.6e8 m long
-    data = _with({"line": {"speed_mps": 1e5, "duration_s": 3600}}, duration_s=3600)
+    # each number within range (a speed within MAX_SPEED_MPS), the path ending 1.26e5 m out
+    data = _with({"line": {"speed_mps": 10.0, "duration_s": 3600,
+                           "start": {"x_m": 9e4, "y_m": 0.0}}}, duration_s=3600)
     with pytest.raises(MissionError, match="not a finite place within"):
         parse_mission(data, "m.yaml")
 

@@ -240,7 +240,9 @@ def test_daemons_killed_and_restarted_during_a_mission(tmp_path: Path) -> None:
         assert last("r1").mode == "idle" and last("r2").mode == "stopped"
         assert _speed(h, "r2", t_kill + 1.0, time.time()) < 0.02
         status = h.cli("status", "--once")
-        assert re.search(r"r2\s+stopped .*leader r1: no usable state", status.stdout), \
+        # (a robot's error is on the line under its row: the table fits 80 columns)
+        assert re.search(r"r2\s+stopped [^\n]*\n\s+error: [^\n]*leader r1: no usable state",
+                         status.stdout), \
             status.stdout
         try:
             out = watch.communicate(timeout=10)[0]
