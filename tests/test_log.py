@@ -721,3 +721,18 @@ def test_a_rotating_logs_memory_stays_flat_where_one_file_grows(tmp_path: Path) 
                                  Rotation(max_bytes=30_000, max_age_s=1e9, keep=2)))
     assert single > 150_000, single  # the index of 1500 chunks, kept
     assert rotated < single / 4, (rotated, single)
+
+
+def test_a_restarted_rotating_log_keeps_the_earlier_file(tmp_path: Path) -> None:
+    """A daemon restarted (systemd) with a template without {time} must not overwrite the log
+    of its previous run: the new run starts the next free name."""
+    from p3dx.log import read
+    from p3dx.log.rotating import RotatingLog, Rotation
+
+    for run in range(3):
+        log = RotatingLog(str(tmp_path / "r1.mcap"), "r1", Rotation(keep=0))
+        _rotating_writes(log, 2, start=10 * run)
+        log.close()
+    names = sorted(p.name for p in tmp_path.glob("r1*.mcap"))
+    assert names == ["r1-1.mcap", "r1-2.mcap", "r1.mcap"]
+    assert [r.data["i"] for r in read(tmp_path / "r1.mcap")] == [0, 1]

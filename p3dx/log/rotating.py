@@ -8,7 +8,8 @@ stays bounded by one file's index and the disk by ``keep`` files. Each file is a
 
 File names come from a template with ``{robot}`` and ``{time}`` (YYYYmmdd-HHMMSS, the time
 the file is started); a template without ``{time}`` gets ``-1``, ``-2`` … before its
-extension. Retention counts every file the template can name (from earlier runs too), by
+extension. A name that exists is never reused: a daemon restarted with the same template
+starts a new file, and the earlier one is kept (until retention ages it out). Retention counts every file the template can name (from earlier runs too), by
 modification time, and deletes all but the newest ``keep``.
 """
 
@@ -61,17 +62,17 @@ class RotatingLog:
     # -- the files -------------------------------------------------------------------------
 
     def _name(self) -> str:
-        if "{time}" in self.template:
-            name = log_path(self.template, self.robot, self._clock())
-            if self.files and name in self.files:  # two files started within one second
-                root, ext = os.path.splitext(name)
-                name = f"{root}-{self._count}{ext}"
-            return name
-        path = log_path(self.template, self.robot)
-        if self._count == 0:
-            return path
-        root, ext = os.path.splitext(path)
-        return f"{root}-{self._count}{ext}"
+        """The next file's name: never one that exists (a restarted daemon, two files started
+        within one second), so no earlier log is overwritten."""
+        base = log_path(self.template, self.robot, self._clock())
+        root, ext = os.path.splitext(base)
+        name, n = base, self._count if "{time}" not in self.template else 0
+        if n:
+            name = f"{root}-{n}{ext}"
+        while os.path.exists(name):
+            n += 1
+            name = f"{root}-{n}{ext}"
+        return name
 
     def _open(self) -> LogWriter:
         path = self._name()
