@@ -9,8 +9,9 @@ stays bounded by one file's index and the disk by ``keep`` files. Each file is a
 File names come from a template with ``{robot}`` and ``{time}`` (YYYYmmdd-HHMMSS, the time
 the file is started); a template without ``{time}`` gets ``-1``, ``-2`` … before its
 extension. A name that exists is never reused: a daemon restarted with the same template
-starts a new file, and the earlier one is kept (until retention ages it out). Retention counts every file the template can name (from earlier runs too), by
-modification time, and deletes all but the newest ``keep``.
+starts a new file, and the earlier one is kept (until retention ages it out). Retention
+counts every file the template can name (from earlier runs too), by modification time, and
+deletes all but the newest ``keep``.
 """
 
 from __future__ import annotations
