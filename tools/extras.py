@@ -12,7 +12,7 @@ import importlib.util
 import sys
 from types import ModuleType
 
-from p3dx.tools.cli import ToolError
+from p3dx.errors import InputError
 
 #: the extras of the distribution: (module to import, extra that installs it)
 PLOT = ("matplotlib", "plot")
@@ -44,7 +44,7 @@ def require(module: str, extra: str, what: str = "this command") -> ModuleType:
     try:
         return importlib.import_module(module)
     except ImportError as exc:
-        raise ToolError(f"{what} needs the '{extra}' extra ({module} is not installed): "
+        raise InputError(f"{what} needs the '{extra}' extra ({module} is not installed): "
                         f"{_install(extra)}") from exc
 
 
@@ -74,5 +74,5 @@ def check_extras(args: argparse.Namespace) -> None:
     """Refuse, before anything runs or is written, a command whose extra is missing."""
     for module, extra, what in needed(args):
         if not installed(module):
-            raise ToolError(f"{what} needs the '{extra}' extra ({module} is not installed): "
+            raise InputError(f"{what} needs the '{extra}' extra ({module} is not installed): "
                             f"{_install(extra)}")

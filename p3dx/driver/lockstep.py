@@ -24,11 +24,10 @@ from typing import Any
 
 from p3dx import protocol as P
 from p3dx.driver.core import DriverCore
+from p3dx.driver.interface import RobotInterface
 from p3dx.driver.state import (
     ConnectError,
     Event,
-    Identity,
-    Limits,
     RobotState,
     State,
     describe,
@@ -154,7 +153,7 @@ class LockstepWorld:
         self.wait_until(lambda: False, seconds)
 
 
-class LockstepRobot:
+class LockstepRobot(RobotInterface):
     """One robot of a `LockstepWorld`, with `p3dx.driver.Robot`'s API (see the module doc)."""
 
     def __init__(self, world: LockstepWorld, index: int, core: DriverCore, *, name: str,
@@ -221,34 +220,6 @@ class LockstepRobot:
 
     # -- properties ------------------------------------------------------------------------
 
-    @property
-    def state(self) -> RobotState | None:
-        return self.core.state
-
-    @property
-    def connected(self) -> bool:
-        return self.core.connected
-
-    @property
-    def identity(self) -> Identity | None:
-        return self.core.identity
-
-    @property
-    def config(self) -> P.Config | None:
-        return self.core.config
-
-    @property
-    def params(self) -> RobotParams | None:
-        return self.core.params
-
-    @property
-    def limits(self) -> Limits | None:
-        return self.core.limits
-
-    @property
-    def baud(self) -> int:
-        return self.core.baud
-
     def clock(self) -> float:
         """The time base of ``state.t``: the world's virtual time."""
         return self.lockstep.now
@@ -309,41 +280,8 @@ class LockstepRobot:
         self._flush()
         return bool(ok)
 
-    def enable_motors(self) -> bool:
-        return self._command("enable_motors")
-
-    def disable_motors(self) -> bool:
-        return self._command("disable_motors")
-
-    def set_velocity(self, v: float, w: float) -> bool:
-        return self._command("set_velocity", v, w)
-
-    def set_wheel_velocities(self, left: float, right: float) -> bool:
-        return self._command("set_wheel_velocities", left, right)
-
-    def stop(self) -> bool:
-        return self._command("stop")
-
-    def e_stop(self) -> bool:
-        return self._command("e_stop")
-
-    def set_limits(self, **limits: float | None) -> bool:
-        return self._command("set_limits", **limits)
-
-    def sonar(self, on: bool) -> bool:
-        return self._command("sonar", on)
-
     def reset_odometry(self, pose: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> None:
         self.core.reset_odometry(pose, now=self.lockstep.now)
-
-    def move(self, d: float) -> bool:
-        return self._command("move", d)
-
-    def turn_to(self, yaw: float) -> bool:
-        return self._command("turn_to", yaw)
-
-    def send(self, command: P.Command) -> bool:
-        return self._command("send", command)
 
     def sleep(self, seconds: float) -> None:
         """Let ``seconds`` of virtual time pass (what `time.sleep` is to a `Robot`)."""
@@ -360,7 +298,7 @@ class LockstepRobot:
         try:
             self.lockstep.run_until(lambda: self.core.closed, timeout, "closing")
         except LockstepStall:
-            pass
+            pass  # a firmware that never answers CLOSE: the core is closing, nothing to wait for
         self._closed = True
         if self._owns_world and self.log is not None and hasattr(self.log, "close"):
             self.log.close()

@@ -42,14 +42,13 @@ import serial
 
 from p3dx import protocol as P
 from p3dx.driver.core import DriverCore
+from p3dx.driver.interface import RobotInterface
 from p3dx.driver.state import (
     CommandTimeout,
     Connected,
     ConnectError,
     ConnectFailed,
     Event,
-    Identity,
-    Limits,
     Lost,
     RobotState,
     State,
@@ -151,7 +150,7 @@ def _close_all_at_exit() -> None:
 atexit.register(_close_all_at_exit)
 
 
-class Robot:
+class Robot(RobotInterface):
     """A connected Pioneer. Use `Robot.connect`; close it (or use ``with``) when done.
 
     State: `state` (latest `RobotState`), `wait_state`, `states`, `on_state` callbacks (run in
@@ -305,35 +304,6 @@ class Robot:
 
     # -- properties ------------------------------------------------------------------------
 
-    @property
-    def state(self) -> RobotState | None:
-        """The latest state (None before the first SIP); ``stale`` once the link is lost."""
-        return self.core.state
-
-    @property
-    def connected(self) -> bool:
-        return self.core.connected
-
-    @property
-    def identity(self) -> Identity | None:
-        return self.core.identity
-
-    @property
-    def config(self) -> P.Config | None:
-        return self.core.config
-
-    @property
-    def params(self) -> RobotParams | None:
-        return self.core.params
-
-    @property
-    def limits(self) -> Limits | None:
-        return self.core.limits
-
-    @property
-    def baud(self) -> int:
-        return self.core.baud
-
     def clock(self) -> float:
         """The time base of ``state.t`` and of events: `time.monotonic`."""
         return time.monotonic()
@@ -406,44 +376,9 @@ class Robot:
             self._pump(now)
             return bool(ok)
 
-    def enable_motors(self) -> bool:
-        return self._command("enable_motors")
-
-    def disable_motors(self) -> bool:
-        return self._command("disable_motors")
-
-    def set_velocity(self, v: float, w: float) -> bool:
-        """v m/s forward, w rad/s counter-clockwise; clamped to `limits`."""
-        return self._command("set_velocity", v, w)
-
-    def set_wheel_velocities(self, left: float, right: float) -> bool:
-        return self._command("set_wheel_velocities", left, right)
-
-    def stop(self) -> bool:
-        return self._command("stop")
-
-    def e_stop(self) -> bool:
-        return self._command("e_stop")
-
-    def set_limits(self, **limits: float | None) -> bool:
-        """trans_vel_max, rot_vel_max, trans_accel, trans_decel, rot_accel, rot_decel (SI)."""
-        return self._command("set_limits", **limits)
-
-    def sonar(self, on: bool) -> bool:
-        return self._command("sonar", on)
-
     def reset_odometry(self, pose: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> None:
         with self._lock:
             self.core.reset_odometry(pose, now=time.monotonic())
-
-    def move(self, d: float) -> bool:
-        return self._command("move", d)
-
-    def turn_to(self, yaw: float) -> bool:
-        return self._command("turn_to", yaw)
-
-    def send(self, command: P.Command) -> bool:
-        return self._command("send", command)
 
     # -- the byte pump ---------------------------------------------------------------------
 
