@@ -1084,7 +1084,7 @@ def _sip_from_fields(values: tuple[Any, ...]) -> Sip:
                 raise ValueError("a sonar reading is not (number, range)")
             body = _sip_shape(n, k).layout.pack(*values[:11], n, *flat, *tail[:k])
         except (TypeError, ValueError, struct.error):
-            pass
+            pass  # the field check below names the field that does not fit
         else:
             return _new_body(Sip, body + extra if extra else body)
     _check_sip_fields(dict(zip(SIP_FIELDS, values, strict=True)))

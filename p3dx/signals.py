@@ -109,4 +109,4 @@ def install_unwind() -> None:
             if signal.getsignal(sig) is signal.SIG_DFL:
                 signal.signal(sig, _unwind)
         except (ValueError, OSError):
-            pass
+            pass  # a signal this platform does not have or lets no one set: nothing to unwind

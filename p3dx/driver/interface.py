@@ -9,14 +9,25 @@ passes (`_command`, `wait_state`, `clock`), which each shell says itself.
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
+from collections.abc import Callable
 from typing import Any
 
 from p3dx import protocol as P
 from p3dx.driver.core import DriverCore
-from p3dx.driver.state import Identity, Limits, RobotState
+from p3dx.driver.state import Event, Identity, Limits, RobotState
 from p3dx.params import RobotParams
 
-__all__ = ["RobotInterface"]
+__all__ = ["Listener", "RobotInterface"]
+
+
+class Listener:
+    """A callback and whether it takes states only (`on_state`) or every event."""
+
+    __slots__ = ("callback", "states_only")
+
+    def __init__(self, callback: Callable[[Any], None], states_only: bool) -> None:
+        self.callback = callback
+        self.states_only = states_only
 
 
 class RobotInterface(ABC):
@@ -25,6 +36,7 @@ class RobotInterface(ABC):
     queued."""
 
     core: DriverCore
+    _listeners: list[Listener]
 
     @abstractmethod
     def _command(self, method: str, *args: Any, **kwargs: Any) -> bool:
@@ -68,6 +80,22 @@ class RobotInterface(ABC):
     @property
     def baud(self) -> int:
         return self.core.baud
+
+    # -- listeners -------------------------------------------------------------------------
+
+    def on_state(self, callback: Callable[[RobotState], None]) -> Callable[[RobotState], None]:
+        """Call ``callback(state)`` on each fresh SIP (a `Robot`: on its callback thread, never
+        the reader's; a `LockstepRobot`: inside the call that waits). Returns it."""
+        self._listeners.append(Listener(callback, True))
+        return callback
+
+    def on_event(self, callback: Callable[[Event], None]) -> Callable[[Event], None]:
+        """Call ``callback(event)`` for every driver event, in order. Returns it."""
+        self._listeners.append(Listener(callback, False))
+        return callback
+
+    def remove_listener(self, callback: Callable[[Any], None]) -> None:
+        self._listeners = [x for x in self._listeners if x.callback is not callback]
 
     # -- commands --------------------------------------------------------------------------
 

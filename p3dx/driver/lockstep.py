@@ -18,13 +18,12 @@ other thread to run them); a timeout is virtual seconds; `clock()` is the virtua
 from __future__ import annotations
 
 from collections.abc import Callable, Iterator, Sequence
-from dataclasses import dataclass
 from types import TracebackType
 from typing import Any
 
 from p3dx import protocol as P
 from p3dx.driver.core import DriverCore
-from p3dx.driver.interface import RobotInterface
+from p3dx.driver.interface import Listener, RobotInterface
 from p3dx.driver.state import (
     ConnectError,
     Event,
@@ -43,11 +42,6 @@ RawSink = Callable[[str, str, float, bytes], None]
 class LockstepStall(RuntimeError):
     """Nothing happened for the given span of virtual time while waiting for something."""
 
-
-@dataclass
-class _Listener:
-    callback: Callable[[Any], None]
-    states_only: bool
 
 
 class LockstepWorld:
@@ -165,7 +159,7 @@ class LockstepRobot(RobotInterface):
         self.url = f"sim://{name}"
         self.log = log
         self.on_raw = on_raw
-        self._listeners: list[_Listener] = []
+        self._listeners: list[Listener] = []
         self._closed = False
         self._owns_world = False
         self._tx_decoder = P.Decoder("client") if log is not None else None
@@ -262,16 +256,6 @@ class LockstepRobot(RobotInterface):
             seq = st.seq
             yield st
 
-    def on_state(self, callback: Callable[[RobotState], None]) -> Callable[[RobotState], None]:
-        self._listeners.append(_Listener(callback, True))
-        return callback
-
-    def on_event(self, callback: Callable[[Event], None]) -> Callable[[Event], None]:
-        self._listeners.append(_Listener(callback, False))
-        return callback
-
-    def remove_listener(self, callback: Callable[[Any], None]) -> None:
-        self._listeners = [x for x in self._listeners if x.callback is not callback]
 
     # -- commands --------------------------------------------------------------------------
 

@@ -42,7 +42,7 @@ import serial
 
 from p3dx import protocol as P
 from p3dx.driver.core import DriverCore
-from p3dx.driver.interface import RobotInterface
+from p3dx.driver.interface import Listener, RobotInterface
 from p3dx.driver.state import (
     CommandTimeout,
     Connected,
@@ -130,15 +130,10 @@ def set_low_latency(port: serial.SerialBase, url: str) -> str:
     return "on"
 
 
-class _Listener:
-    __slots__ = ("callback", "states_only")
-
-    def __init__(self, callback: Callable[[Any], None], states_only: bool) -> None:
-        self.callback = callback
-        self.states_only = states_only
-
 
 _OPEN_ROBOTS: weakref.WeakSet[Robot] = weakref.WeakSet()
+
+
 def _close_all_at_exit() -> None:
     for robot in list(_OPEN_ROBOTS):
         try:
@@ -196,7 +191,7 @@ class Robot(RobotInterface):
         self._wake_r, self._wake_w = os.pipe()
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
-        self._listeners: list[_Listener] = []
+        self._listeners: list[Listener] = []
         self._queues: list[queue.Queue[RobotState | None]] = []
         self._latest: RobotState | None = None
         self._connected_event: Connected | None = None
@@ -354,18 +349,6 @@ class Robot(RobotInterface):
                 if q in self._queues:
                     self._queues.remove(q)
 
-    def on_state(self, callback: Callable[[RobotState], None]) -> Callable[[RobotState], None]:
-        """Call ``callback(state)`` in the reader thread on each fresh SIP. Returns it."""
-        self._listeners.append(_Listener(callback, True))
-        return callback
-
-    def on_event(self, callback: Callable[[Event], None]) -> Callable[[Event], None]:
-        """Call ``callback(event)`` in the reader thread for every driver event."""
-        self._listeners.append(_Listener(callback, False))
-        return callback
-
-    def remove_listener(self, callback: Callable[[Any], None]) -> None:
-        self._listeners = [x for x in self._listeners if x.callback is not callback]
 
     # -- commands --------------------------------------------------------------------------
 
